@@ -1,0 +1,54 @@
+"""The ``neslam`` command line.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
+``main(args) -> int``; this file only wires them, so importing the CLI stays cheap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from neslam.errors import NeslamError
+
+# name -> (module, help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("neslam.demo", "run the demo on a synthetic room it generates"),
+    "synth": ("neslam.data.synth.cli", "generate a synthetic RGB-D room in TUM layout"),
+    "eval": ("neslam.eval.cli", "trajectory / mesh metrics"),
+    "baseline": ("neslam.baselines.cli", "run a classical baseline (orb, odometry, colmap, tsdf)"),
+    "bench": ("neslam.bench.cli", "run methods x datasets and write results tables"),
+    "run": ("neslam.slam.cli", "run neural SLAM on an RGB-D sequence"),
+    "train": ("neslam.train_cli", "train a network shipped with neslam"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="neslam", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (module, help_) in SUBCOMMANDS.items():
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as e:
+            # A subcommand whose module is not part of this build is simply not offered.
+            if e.name and module.startswith(e.name):
+                continue
+            raise
+        p = sub.add_parser(name, help=help_, description=help_)
+        mod.add_arguments(p)
+        p.set_defaults(_main=mod.main)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._main(args) or 0)
+    except NeslamError as e:
+        print(f"neslam {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,58 @@
+"""The one geometry layer: cameras, poses, projection, warping and alignment.
+
+Everything else in neslam calls these functions for projection, pose and warping math.
+"""
+
+from neslam.geometry.align import apply_similarity, horn, similarity_matrix, umeyama
+from neslam.geometry.camera import (
+    PRESETS,
+    Intrinsics,
+    pixel_grid,
+    preset,
+    ray_directions,
+    undistort_maps,
+)
+from neslam.geometry.pose import (
+    PoseParameter,
+    compose,
+    convert_camera_convention,
+    is_valid_pose,
+    make_pose,
+    matrix_to_quat_xyzw,
+    matrix_to_tum,
+    pose_inverse,
+    quat_xyzw_to_matrix,
+    relative_pose,
+    se3_exp,
+    se3_log,
+    so3_exp,
+    so3_log,
+    tum_to_matrix,
+)
+from neslam.geometry.projection import (
+    backproject_depth,
+    depth_to_world_points,
+    in_frustum,
+    pixel_rays,
+    project,
+    transform_points,
+    unproject,
+    world_to_pixels,
+)
+from neslam.geometry.warp import (
+    depth_consistency,
+    reproject_depth,
+    warp_frame_depth,
+    warp_homography,
+)
+
+__all__ = [
+    "PRESETS", "Intrinsics", "PoseParameter", "apply_similarity", "backproject_depth",
+    "compose", "convert_camera_convention", "depth_consistency", "depth_to_world_points",
+    "horn", "in_frustum", "is_valid_pose", "make_pose", "matrix_to_quat_xyzw", "matrix_to_tum",
+    "pixel_grid", "pixel_rays", "pose_inverse", "preset", "project", "quat_xyzw_to_matrix",
+    "ray_directions", "relative_pose", "reproject_depth", "se3_exp", "se3_log",
+    "similarity_matrix", "so3_exp", "so3_log", "transform_points", "tum_to_matrix",
+    "umeyama", "undistort_maps", "unproject", "warp_frame_depth", "warp_homography",
+    "world_to_pixels",
+]

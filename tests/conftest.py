@@ -1,0 +1,29 @@
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def tum_rpy_root() -> Path:
+    env = os.environ.get("NESLAM_TUM_RPY")
+    if env:
+        return Path(env)
+    return REPO.parent / "shared" / "data" / "tum_fr1_rpy_200"
+
+
+@pytest.fixture
+def tum_root() -> Path:
+    root = tum_rpy_root()
+    if not (root / "rgb.txt").is_file():
+        pytest.skip(f"TUM fr1/rpy sample not found at {root}")
+    return root
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+    np.random.seed(0)
