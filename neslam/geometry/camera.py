@@ -34,7 +34,9 @@ class Intrinsics:
             if not math.isfinite(v):
                 raise ShapeError(f"Intrinsics.{name} must be finite, got {v}")
         if self.fx <= 0 or self.fy <= 0:
-            raise ShapeError(f"Intrinsics focal lengths must be > 0, got fx={self.fx}, fy={self.fy}")
+            raise ShapeError(
+                f"Intrinsics focal lengths must be > 0, got fx={self.fx}, fy={self.fy}"
+            )
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise ShapeError(f"Intrinsics size must be > 0, got {self.width}x{self.height}")
         object.__setattr__(self, "width", int(self.width))
@@ -116,7 +118,7 @@ PRESETS: dict[str, Intrinsics] = {
 
 
 def preset(name: str) -> Intrinsics:
-    """One of ``PRESETS`` by name (``tum_fr1``, ``tum_fr2``, ``tum_fr3``, ``replica``, ``scannet``)."""
+    """One of ``PRESETS``: ``tum_fr1``, ``tum_fr2``, ``tum_fr3``, ``replica``, ``scannet``."""
     try:
         return PRESETS[name]
     except KeyError:

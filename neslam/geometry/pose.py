@@ -27,6 +27,12 @@ from neslam.errors import ShapeError
 _CV_GL = torch.diag(torch.tensor([1.0, -1.0, -1.0, 1.0]))
 
 
+def _no_leak(out: torch.Tensor, inp: torch.Tensor) -> torch.Tensor:
+    # kornia's liegroups store their data as nn.Parameter, so results require grad even for
+    # constant inputs; detach them then, or every pose would drag a graph along.
+    return out if inp.requires_grad else out.detach()
+
+
 def _check_mat(T: torch.Tensor, name: str = "T") -> None:
     if T.shape[-2:] != (4, 4):
         raise ShapeError(f"{name} must be (..., 4, 4), got {tuple(T.shape)}")
@@ -37,26 +43,26 @@ def se3_exp(xi: torch.Tensor) -> torch.Tensor:
     if xi.shape[-1] != 6:
         raise ShapeError(f"se3 tangent must be (..., 6), got {tuple(xi.shape)}")
     batch = xi.shape[:-1]
-    return Se3.exp(xi.reshape(-1, 6)).matrix().reshape(*batch, 4, 4)
+    return _no_leak(Se3.exp(xi.reshape(-1, 6)).matrix().reshape(*batch, 4, 4), xi)
 
 
 def se3_log(T: torch.Tensor) -> torch.Tensor:
     """Logarithm ``(B, 4, 4) -> (B, 6)``."""
     _check_mat(T)
     batch = T.shape[:-2]
-    return Se3.from_matrix(T.reshape(-1, 4, 4)).log().reshape(*batch, 6)
+    return _no_leak(Se3.from_matrix(T.reshape(-1, 4, 4)).log().reshape(*batch, 6), T)
 
 
 def so3_exp(w: torch.Tensor) -> torch.Tensor:
     """Rotation vector ``(B, 3)`` to rotation matrix ``(B, 3, 3)``."""
     batch = w.shape[:-1]
-    return So3.exp(w.reshape(-1, 3)).matrix().reshape(*batch, 3, 3)
+    return _no_leak(So3.exp(w.reshape(-1, 3)).matrix().reshape(*batch, 3, 3), w)
 
 
 def so3_log(R: torch.Tensor) -> torch.Tensor:
     """Rotation matrix ``(B, 3, 3)`` to rotation vector ``(B, 3)``."""
     batch = R.shape[:-2]
-    return So3.from_matrix(R.reshape(-1, 3, 3)).log().reshape(*batch, 3)
+    return _no_leak(So3.from_matrix(R.reshape(-1, 3, 3)).log().reshape(*batch, 3), R)
 
 
 def make_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:

@@ -40,7 +40,7 @@ def project(points_cam: torch.Tensor, K: torch.Tensor, eps: float = 1e-6) -> tor
 
 
 def unproject(uv: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Pixels ``(..., 2)`` and depths ``(..., 1)`` (z, not ray length) to camera points ``(..., 3)``."""
+    """Pixels ``(..., 2)`` and depths ``(..., 1)`` (z, not ray length) to points ``(..., 3)``."""
     K = K.expand(*uv.shape[:-1], 3, 3) if K.dim() == 2 else K
     return _kn_unproject(uv, depth, K, normalize=False)
 
@@ -83,7 +83,7 @@ def in_frustum(
     far: float = float("inf"),
     border: float = 0.0,
 ) -> torch.Tensor:
-    """Mask ``(...,)`` of projections inside the image (minus ``border`` px) and ``near < z < far``."""
+    """Mask ``(...,)``: projection inside the image (minus ``border`` px), ``near < z < far``."""
     u, v = uv[..., 0], uv[..., 1]
     return (
         (z > near)

@@ -17,8 +17,18 @@ def _check_image(x: torch.Tensor, name: str) -> None:
         raise ShapeError(f"{name} must be (B, C, H, W), got {tuple(x.shape)}")
 
 
+def _inside(uv: torch.Tensor, W: int, H: int, eps: float = 1e-4) -> torch.Tensor:
+    # Bilinear sampling needs the point within the outer pixel centres; eps absorbs the
+    # round-off of a point that reprojects exactly onto a border pixel.
+    u, v = uv[..., 0], uv[..., 1]
+    return (u >= -eps) & (u <= W - 1 + eps) & (v >= -eps) & (v <= H - 1 + eps)
+
+
 def reproject_depth(
-    depth_dst: torch.Tensor, T_src_dst: torch.Tensor, K: torch.Tensor, K_src: torch.Tensor | None = None
+    depth_dst: torch.Tensor,
+    T_src_dst: torch.Tensor,
+    K: torch.Tensor,
+    K_src: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Where each destination pixel lands in the source view.
 
@@ -66,8 +76,7 @@ def warp_frame_depth(
     warped = remap(
         image_src, uv[..., 0], uv[..., 1], mode=mode, padding_mode="zeros", align_corners=True
     )
-    u, v = uv[..., 0], uv[..., 1]
-    valid = (depth_dst[:, 0] > 0) & (z > 1e-6) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+    valid = (depth_dst[:, 0] > 0) & (z > 1e-6) & _inside(uv, W, H)
     return warped, valid[:, None].to(image_src.dtype)
 
 
@@ -108,8 +117,7 @@ def depth_consistency(
     _, _, H, W = depth_b.shape
     uv, z = reproject_depth(depth_a, T_b_a, K)
     d_b = remap(depth_b, uv[..., 0], uv[..., 1], mode="nearest", align_corners=True)[:, 0]
-    u, v = uv[..., 0], uv[..., 1]
-    inside = (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+    inside = _inside(uv, W, H)
     tol = torch.clamp(rel_thresh * z, min=abs_thresh)
     ok = inside & (depth_a[:, 0] > 0) & (d_b > 0) & (z > 0) & ((z - d_b).abs() < tol)
     return ok[:, None]
