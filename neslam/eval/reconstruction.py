@@ -22,7 +22,8 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from neslam.errors import DataError, ShapeError
-from neslam.geometry import Intrinsics, in_frustum, pixel_grid, pixel_rays, world_to_pixels
+from neslam.geometry import Intrinsics, in_frustum, world_to_pixels
+from neslam.geometry.raycast import render_mesh_depth
 
 
 def load_mesh(path: str | Path) -> trimesh.Trimesh:
@@ -60,27 +61,6 @@ def nearest_distances(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """``(N,)`` distance of each ``src (N, 3)`` point to its nearest ``dst (M, 3)`` point."""
     d, _ = cKDTree(dst).query(src, k=1, workers=-1)
     return d
-
-
-def render_mesh_depth(mesh: trimesh.Trimesh, T_wc: np.ndarray, intrinsics: Intrinsics
-                      ) -> np.ndarray:
-    """Depth ``(H, W)`` (camera z, metres, 0 = no hit) of ``mesh`` seen from ``T_wc`` (4, 4).
-
-    First-hit ray casting (trimesh, embree when installed). This is a geometry op the
-    geometry layer lacks; it lives here until it moves there.
-    """
-    K = intrinsics.matrix_tensor(dtype=torch.float64)
-    T = torch.as_tensor(np.asarray(T_wc, dtype=np.float64))
-    H, W = intrinsics.height, intrinsics.width
-    uv = pixel_grid(H, W, dtype=torch.float64).reshape(-1, 2)
-    origins, dirs = pixel_rays(uv, K, T)
-    o, d = origins[0].numpy(), dirs[0].numpy()
-    locs, ray_idx, _ = mesh.ray.intersects_location(o, d, multiple_hits=False)
-    depth = np.zeros(H * W)
-    if len(ray_idx):
-        _, z = world_to_pixels(torch.from_numpy(locs)[None], K, T)
-        depth[ray_idx] = z[0].numpy()
-    return depth.reshape(H, W)
 
 
 def visible_mask(points: np.ndarray, poses: np.ndarray, intrinsics: Intrinsics,

@@ -17,6 +17,7 @@ from neslam.geometry.pose import (
     compose,
     convert_camera_convention,
     is_valid_pose,
+    look_at,
     make_pose,
     matrix_to_quat_xyzw,
     matrix_to_tum,
@@ -39,6 +40,7 @@ from neslam.geometry.projection import (
     unproject,
     world_to_pixels,
 )
+from neslam.geometry.raycast import make_intersector, render_mesh_depth
 from neslam.geometry.warp import (
     depth_consistency,
     reproject_depth,
@@ -47,12 +49,12 @@ from neslam.geometry.warp import (
 )
 
 __all__ = [
-    "PRESETS", "Intrinsics", "PoseParameter", "apply_similarity", "backproject_depth",
+    "Intrinsics", "PRESETS", "PoseParameter", "apply_similarity", "backproject_depth",
     "compose", "convert_camera_convention", "depth_consistency", "depth_to_world_points",
-    "horn", "in_frustum", "is_valid_pose", "make_pose", "matrix_to_quat_xyzw", "matrix_to_tum",
-    "pixel_grid", "pixel_rays", "pose_inverse", "preset", "project", "quat_xyzw_to_matrix",
-    "ray_directions", "relative_pose", "reproject_depth", "se3_exp", "se3_log",
-    "similarity_matrix", "so3_exp", "so3_log", "transform_points", "tum_to_matrix",
-    "umeyama", "undistort_maps", "unproject", "warp_frame_depth", "warp_homography",
-    "world_to_pixels",
+    "horn", "in_frustum", "is_valid_pose", "look_at", "make_intersector", "make_pose",
+    "matrix_to_quat_xyzw", "matrix_to_tum", "pixel_grid", "pixel_rays", "pose_inverse",
+    "preset", "project", "quat_xyzw_to_matrix", "ray_directions", "relative_pose",
+    "render_mesh_depth", "reproject_depth", "se3_exp", "se3_log", "similarity_matrix",
+    "so3_exp", "so3_log", "transform_points", "tum_to_matrix", "umeyama", "undistort_maps",
+    "unproject", "warp_frame_depth", "warp_homography", "world_to_pixels",
 ]

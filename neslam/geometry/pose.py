@@ -14,6 +14,7 @@ Conventions used everywhere in neslam:
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from kornia.geometry.conversions import (
     quaternion_to_rotation_matrix,
@@ -129,6 +130,26 @@ def convert_camera_convention(T_wc: torch.Tensor, src: str, dst: str) -> torch.T
     if src == dst:
         return T_wc
     return T_wc @ _CV_GL.to(T_wc)
+
+
+def look_at(eye, target, roll: float = 0.0, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera-to-world ``(4, 4)`` float64 (OpenCV camera) at ``eye`` looking at ``target``.
+
+    ``roll`` (radians) turns the camera about its viewing axis; ``up`` is the world up.
+    """
+    eye = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    if np.linalg.norm(x) < 1e-8:
+        raise ValueError("look_at: view direction parallel to the up vector")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)  # image y points down, as in OpenCV
+    c, s = np.cos(roll), np.sin(roll)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], 1) @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    T[:3, 3] = eye
+    return T
 
 
 def is_valid_pose(T: torch.Tensor, atol: float = 1e-3) -> torch.Tensor:
