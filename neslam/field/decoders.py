@@ -1,0 +1,86 @@
+"""MLP decoders of the hierarchical field (NICE-SLAM layout, SDF outputs as in NeSLAM).
+
+- coarse / mid: ``(x, feature) -> (s, z)``
+- fine: ``(x, mid feature, fine feature) -> (residual s, z)`` with ``s = s_mid + residual``
+- colour: ``(x, z0, z1, z2, colour feature) -> rgb``
+
+``z`` is the last hidden activation ``(N, hidden)``: the geometry feature fed to the colour
+decoder. SDF heads are squashed to ``[-truncation, truncation]`` with ``t * tanh(raw / t)``,
+which is the identity near the surface; occupancy heads return raw logits.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from neslam.field.config import FieldConfig
+from neslam.field.encoding import GaussianFourierFeatures
+
+
+class SkipMLP(nn.Module):
+    """``n_layers`` ReLU layers of width ``hidden``; layer ``skip`` also sees the input again."""
+
+    def __init__(self, in_dim: int, hidden: int, n_layers: int, skip: int, out_dim: int):
+        super().__init__()
+        self.skip = skip if 0 < skip < n_layers else -1
+        dims = [in_dim] + [hidden + (in_dim if i == self.skip else 0) for i in range(1, n_layers)]
+        self.layers = nn.ModuleList(nn.Linear(d, hidden) for d in dims)
+        self.head = nn.Linear(hidden, out_dim)
+
+    def forward(self, inp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(N, in_dim)`` -> head output ``(N, out_dim)`` and last hidden ``(N, hidden)``."""
+        h = inp
+        for i, layer in enumerate(self.layers):
+            if i == self.skip:
+                h = torch.cat([h, inp], dim=-1)
+            h = torch.relu(layer(h))
+        return self.head(h), h
+
+
+class GeometryDecoder(nn.Module):
+    """Decodes ``n_inputs`` grid features at ``x`` to an SDF (or occupancy logit) and ``z``."""
+
+    def __init__(self, cfg: FieldConfig, n_inputs: int = 1, seed_offset: int = 0):
+        super().__init__()
+        self.sdf = cfg.sdf
+        self.truncation = float(cfg.truncation)
+        self.pe = GaussianFourierFeatures(
+            cfg.fourier_features, cfg.fourier_scale, cfg.fourier_seed + seed_offset
+        )
+        in_dim = self.pe.out_dim + n_inputs * cfg.channels
+        self.mlp = SkipMLP(in_dim, cfg.hidden, cfg.n_layers, cfg.skip, 1)
+
+    def forward(self, x: torch.Tensor, *features: torch.Tensor):
+        """Points ``(N, 3)`` and features ``(N, C)`` each -> ``(N,)`` value, ``(N, hidden)`` z."""
+        raw, z = self.mlp(torch.cat([self.pe(x), *features], dim=-1))
+        raw = raw.squeeze(-1)
+        if self.sdf:
+            t = self.truncation
+            raw = t * torch.tanh(raw / t)
+        return raw, z
+
+
+class ColorDecoder(nn.Module):
+    """``(x, z0, z1, z2, colour feature)`` -> rgb in [0, 1] ``(N, 3)``."""
+
+    def __init__(self, cfg: FieldConfig):
+        super().__init__()
+        self.pe = GaussianFourierFeatures(
+            cfg.fourier_features, cfg.color_fourier_scale, cfg.fourier_seed + 3
+        )
+        in_dim = self.pe.out_dim + 3 * cfg.hidden + cfg.channels
+        self.mlp = SkipMLP(in_dim, cfg.hidden, cfg.color_layers, cfg.skip, 3)
+
+    def forward(self, x, z0, z1, z2, feat) -> torch.Tensor:
+        raw, _ = self.mlp(torch.cat([self.pe(x), z0, z1, z2, feat], dim=-1))
+        return torch.sigmoid(raw)
+
+
+def build_geometry_decoders(cfg: FieldConfig) -> nn.ModuleDict:
+    """The three geometry decoders; distinct Fourier seeds keep their encodings independent."""
+    return nn.ModuleDict({
+        "coarse": GeometryDecoder(cfg, 1, 0),
+        "mid": GeometryDecoder(cfg, 1, 1),
+        "fine": GeometryDecoder(cfg, 2, 2),
+    })

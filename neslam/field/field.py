@@ -1,0 +1,240 @@
+"""The hierarchical neural field: coarse / mid / fine geometry grids and a colour grid.
+
+Geometry decoders are pretrained (:mod:`neslam.field.pretrain`) and frozen during SLAM; only
+the grids, the colour decoder and ``beta`` are optimised online.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from neslam.errors import ConfigError, DataError, ShapeError
+from neslam.field.config import STAGES, FieldConfig
+from neslam.field.decoders import ColorDecoder, build_geometry_decoders
+from neslam.field.density import effective_beta
+from neslam.field.grids import FeatureGrid
+
+WEIGHTS_PATH = Path(__file__).resolve().parents[1] / "weights" / "geometry_decoders.pt"
+QUERY_STAGES = ("mid", "fine", "color")
+
+
+def default_weights_path(cfg: FieldConfig) -> Path:
+    """Shipped decoder file of the SDF field, or of the occupancy ("w/o SDF") variant."""
+    if cfg.sdf:
+        return WEIGHTS_PATH
+    return WEIGHTS_PATH.with_name("geometry_decoders_occupancy.pt")
+
+
+def snap_bounds(bounds: torch.Tensor, step: float) -> torch.Tensor:
+    """Grow an AABB ``(2, 3)`` outwards to multiples of ``step``."""
+    lo = torch.floor(bounds[0] / step + 1e-6) * step
+    hi = torch.ceil(bounds[1] / step - 1e-6) * step
+    hi = torch.maximum(hi, lo + step)
+    return torch.stack([lo, hi])
+
+
+def points_aabb(points: torch.Tensor, margin: float) -> torch.Tensor:
+    """AABB ``(2, 3)`` of the finite rows of ``points`` ``(N, 3)``, grown by ``margin``."""
+    if points.dim() != 2 or points.shape[-1] != 3:
+        raise ShapeError(f"points must be (N, 3), got {tuple(points.shape)}")
+    p = points.detach()
+    p = p[torch.isfinite(p).all(dim=-1)]
+    if p.shape[0] == 0:
+        raise ShapeError("no finite points to bound the scene (empty or all-invalid depth?)")
+    return torch.stack([p.min(0).values - margin, p.max(0).values + margin])
+
+
+class NeuralField(nn.Module):
+    """Scene field over the world AABB ``bounds`` ``(2, 3)`` (metres, snapped to coarse voxels)."""
+
+    def __init__(self, cfg: FieldConfig | None = None, bounds=None):
+        super().__init__()
+        self.cfg = cfg = cfg if cfg is not None else FieldConfig()
+        if bounds is None:
+            raise ShapeError("NeuralField needs bounds (2, 3); use NeuralField.from_points")
+        b = torch.as_tensor(bounds, dtype=torch.float32).detach().cpu()
+        self._check_bounds(b)
+        b = snap_bounds(b, cfg.voxel_coarse)
+        self.register_buffer("_bounds", b)
+        self._gen = torch.Generator().manual_seed(cfg.seed)
+        self.grids = nn.ModuleDict({
+            lvl: FeatureGrid(cfg.voxel(lvl), cfg.channels, b, cfg.grid_init_std, self._gen)
+            for lvl in STAGES
+        })
+        self.decoders = build_geometry_decoders(cfg)
+        self.color_decoder = ColorDecoder(cfg)
+        # Unconstrained; the density uses |beta| + beta_min (see effective_beta).
+        self.beta = nn.Parameter(torch.tensor(cfg.beta_init - cfg.beta_min))
+
+    # --- construction ----------------------------------------------------------------------
+    @classmethod
+    def from_points(
+        cls,
+        points: torch.Tensor,
+        cfg: FieldConfig | None = None,
+        margin: float | None = None,
+        pretrained: bool = True,
+    ) -> NeuralField:
+        """Field whose bounds enclose ``points`` ``(N, 3)`` (e.g. first-frame depth) + margin."""
+        cfg = cfg if cfg is not None else FieldConfig()
+        m = cfg.margin if margin is None else float(margin)
+        field = cls(cfg, points_aabb(points, m))
+        if pretrained:
+            field.load_pretrained_decoders()
+        return field.to(points.device)
+
+    def _check_bounds(self, b: torch.Tensor) -> None:
+        if b.shape != (2, 3):
+            raise ShapeError(f"bounds must be (2, 3), got {tuple(b.shape)}")
+        if not torch.isfinite(b).all():
+            raise ShapeError(f"bounds must be finite, got {b.tolist()}")
+        ext = b[1] - b[0]
+        if (ext <= 0).any():
+            raise ShapeError(f"bounds must have min < max on every axis, got {b.tolist()}")
+        if (ext > self.cfg.max_extent).any():
+            raise ShapeError(
+                f"scene extent {ext.tolist()} m exceeds FieldConfig.max_extent="
+                f"{self.cfg.max_extent} m (outlier depth or a diverged pose?)"
+            )
+
+    @property
+    def bounds(self) -> torch.Tensor:
+        """World AABB ``(2, 3)``."""
+        return self._bounds
+
+    def effective_beta(self) -> torch.Tensor:
+        return effective_beta(self.beta, self.cfg.beta_min)
+
+    @torch.no_grad()
+    def ensure_bounds(self, points: torch.Tensor, margin: float | None = None) -> bool:
+        """Grow the bounds to cover ``points`` ``(N, 3)`` + margin, keeping existing features.
+
+        Returns True when the grids were reallocated: their ``nn.Parameter`` objects changed, so
+        any optimiser holding them must be rebuilt.
+        """
+        m = self.cfg.margin if margin is None else float(margin)
+        try:
+            need = points_aabb(points, m).to(self._bounds)
+        except ShapeError:
+            return False
+        lo = torch.minimum(self._bounds[0], need[0])
+        hi = torch.maximum(self._bounds[1], need[1])
+        if torch.equal(lo, self._bounds[0]) and torch.equal(hi, self._bounds[1]):
+            return False
+        new = snap_bounds(torch.stack([lo, hi]).cpu(), self.cfg.voxel_coarse)
+        self._check_bounds(new)
+        changed = False
+        for grid in self.grids.values():
+            changed |= grid.reallocate(new, self._gen)
+        self._bounds = new.to(self._bounds.device)
+        return changed
+
+    # --- parameters ------------------------------------------------------------------------
+    def grid_parameters(self, stage: str) -> list[nn.Parameter]:
+        """Grids optimised in a mapping stage.
+
+        ``coarse``: coarse; ``mid``: mid; ``fine``: mid + fine; ``color``: all four grids.
+        """
+        levels = {"coarse": ("coarse",), "mid": ("mid",), "fine": ("mid", "fine"),
+                  "color": STAGES}
+        if stage not in levels:
+            raise ConfigError("stage", f"unknown stage {stage!r}, expected one of {list(levels)}")
+        return [self.grids[lvl].feat for lvl in levels[stage]]
+
+    def set_trainable(self, stage: str | None, color_decoder: bool = False) -> None:
+        """Let autograd touch only the grids of ``stage`` (None: no grid, e.g. tracking).
+
+        Gradients of frozen grids are then never computed, which roughly halves the backward
+        pass of the early stages on CPU; geometry decoders stay frozen either way.
+        """
+        train = set() if stage is None else {id(p) for p in self.grid_parameters(stage)}
+        for grid in self.grids.values():
+            grid.feat.requires_grad_(id(grid.feat) in train)
+        for p in self.color_decoder.parameters():
+            p.requires_grad_(color_decoder)
+
+    def color_decoder_parameters(self) -> list[nn.Parameter]:
+        return list(self.color_decoder.parameters())
+
+    def geometry_decoder_parameters(self) -> list[nn.Parameter]:
+        return list(self.decoders.parameters())
+
+    def load_pretrained_decoders(self, path: str | Path | None = None, freeze: bool = True):
+        """Load the shipped geometry decoders (``neslam/weights/geometry_decoders.pt``)."""
+        path = Path(path) if path is not None else default_weights_path(self.cfg)
+        if not path.is_file():
+            raise DataError("pretrained geometry decoders not found (run `neslam train "
+                            "decoders`)", path)
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=True)
+            signature, state = blob["signature"], blob["state_dict"]
+        except Exception as e:  # any unreadable file is the same user error
+            raise DataError(f"cannot read decoder weights: {e}", path) from e
+        mine = self.cfg.decoder_signature()
+        for key, value in mine.items():
+            if signature.get(key) != value:
+                raise ConfigError(key, f"is {value!r} but {path.name} was trained with "
+                                       f"{signature.get(key)!r}")
+        self.decoders.load_state_dict(state)
+        for p in self.decoders.parameters():
+            p.requires_grad_(not freeze)
+        return blob.get("meta", {})
+
+    # --- queries ---------------------------------------------------------------------------
+    def inside(self, x: torch.Tensor) -> torch.Tensor:
+        """``(N,)`` bool: the point lies in the bounds."""
+        return ((x >= self._bounds[0]) & (x <= self._bounds[1])).all(dim=-1)
+
+    def query(self, x: torch.Tensor, stage: str = "fine") -> dict[str, torch.Tensor]:
+        """Decode world points ``(N, 3)``.
+
+        Returns ``sdf_coarse``, ``sdf_mid``, ``sdf`` ``(N,)`` (``sdf`` = mid + fine residual, or
+        mid when ``stage == "mid"``) and, for ``stage == "color"``, ``color`` ``(N, 3)``.
+        With ``cfg.sdf = False`` the ``sdf*`` keys hold negated occupancy logits (positive in
+        free space, zero level = occupancy 0.5) and ``occupancy_coarse``, ``occupancy_mid``,
+        ``occupancy`` hold probabilities. Points outside the bounds decode as empty space.
+        """
+        if stage not in QUERY_STAGES:
+            raise ConfigError("stage", f"unknown stage {stage!r}, expected one of {QUERY_STAGES}")
+        if x.dim() != 2 or x.shape[-1] != 3:
+            raise ShapeError(f"query points must be (N, 3), got {tuple(x.shape)}")
+        g, d = self.grids, self.decoders
+        inside = self.inside(x)
+        s_c, z0 = d["coarse"](x, g["coarse"](x))
+        f_m = g["mid"](x)
+        s_m, z1 = d["mid"](x, f_m)
+        if stage == "mid":
+            s, z2 = s_m, None
+        else:
+            r, z2 = d["fine"](x, f_m, g["fine"](x))
+            s = s_m + r
+        if self.cfg.sdf:
+            empty = torch.full_like(s, self.cfg.truncation)
+            s_c, s_m, s = (torch.where(inside, v, empty) for v in (s_c, s_m, s))
+            out = {"sdf_coarse": s_c, "sdf_mid": s_m, "sdf": s}
+        else:
+            empty = torch.full_like(s, self.cfg.occupancy_empty_logit)
+            l_c, l_m, l = (torch.where(inside, v, empty) for v in (s_c, s_m, s))
+            out = {"sdf_coarse": -l_c, "sdf_mid": -l_m, "sdf": -l,
+                   "occupancy_coarse": torch.sigmoid(l_c), "occupancy_mid": torch.sigmoid(l_m),
+                   "occupancy": torch.sigmoid(l)}
+        if stage == "color":
+            rgb = self.color_decoder(x, z0, z1, z2, g["color"](x))
+            out["color"] = torch.where(inside[:, None], rgb, torch.zeros_like(rgb))
+        return out
+
+    def _chunked(self, x: torch.Tensor, stage: str, key: str, chunk: int) -> torch.Tensor:
+        if x.shape[0] <= chunk:
+            return self.query(x, stage)[key]
+        return torch.cat([self.query(c, stage)[key] for c in torch.split(x, chunk)])
+
+    def sdf(self, x: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
+        """Fine SDF ``(N,)`` at world points ``(N, 3)`` (mesh extraction, Eikonal)."""
+        return self._chunked(x, "fine", "sdf", chunk)
+
+    def color(self, x: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
+        """Colour ``(N, 3)`` at world points ``(N, 3)``."""
+        return self._chunked(x, "color", "color", chunk)

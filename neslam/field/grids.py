@@ -1,0 +1,115 @@
+"""Dense feature grids with trilinear lookup, anchored to a world lattice.
+
+A grid of voxel size ``v`` stores features at world points ``(i0 + i) * v``: its vertices lie
+on the global lattice ``v * Z^3``, so growing the scene bounds only shifts integer indices and
+existing features are copied exactly instead of being resampled.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from neslam.errors import ShapeError
+
+
+def lattice_range(bounds: torch.Tensor, voxel: float) -> tuple[list[int], list[int]]:
+    """Integer vertex range ``(i0, dims)`` (x, y, z) of the smallest lattice box covering bounds.
+
+    Every axis gets at least 2 vertices so the normalised coordinates stay defined.
+    """
+    lo = bounds[0].detach().cpu().double().tolist()
+    hi = bounds[1].detach().cpu().double().tolist()
+    # The small tolerance keeps a bound lying exactly on a vertex from adding an extra layer.
+    i0 = [math.floor(a / voxel + 1e-6) for a in lo]
+    i1 = [math.ceil(b / voxel - 1e-6) for b in hi]
+    dims = [max(b - a + 1, 2) for a, b in zip(i0, i1)]
+    return i0, dims
+
+
+def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Sample ``(1, C, Dz, Dy, Dx)`` at vertex coordinates ``u`` ``(N, 3)`` (x, y, z) -> ``(N, C)``.
+
+    ``u = 0`` is the first vertex and ``u = D - 1`` the last; outside that range the border
+    value is returned (callers mask such points).
+    """
+    dz, dy, dx = volume.shape[-3:]
+    size = u.new_tensor([dx - 1, dy - 1, dz - 1])
+    g = (2.0 * u / size - 1.0).view(1, -1, 1, 1, 3)
+    out = F.grid_sample(volume, g, mode="bilinear", padding_mode="border", align_corners=True)
+    return out.view(volume.shape[1], -1).t()
+
+
+class FeatureGrid(nn.Module):
+    """A ``(1, C, Dz, Dy, Dx)`` parameter volume with voxel size ``voxel`` (metres)."""
+
+    def __init__(
+        self,
+        voxel: float,
+        channels: int,
+        bounds: torch.Tensor,
+        init_std: float = 0.01,
+        generator: torch.Generator | None = None,
+    ):
+        super().__init__()
+        self.voxel = float(voxel)
+        self.channels = int(channels)
+        self.init_std = float(init_std)
+        i0, dims = lattice_range(bounds, self.voxel)
+        self.register_buffer("index0", torch.tensor(i0, dtype=torch.int64), persistent=True)
+        self.feat = nn.Parameter(self._random((self.channels, *dims[::-1]), generator))
+
+    def _random(self, shape, generator) -> torch.Tensor:
+        # Drawn on the CPU so the initial map is identical on every device for one seed.
+        return (torch.randn((1, *shape), generator=generator) * self.init_std).float()
+
+    @property
+    def dims(self) -> tuple[int, int, int]:
+        """Vertex counts ``(Dx, Dy, Dz)``."""
+        dz, dy, dx = self.feat.shape[-3:]
+        return dx, dy, dz
+
+    @property
+    def origin(self) -> torch.Tensor:
+        """World position ``(3,)`` of vertex (0, 0, 0)."""
+        return self.index0.to(self.feat.dtype) * self.voxel
+
+    @property
+    def extent_max(self) -> torch.Tensor:
+        return self.origin + (torch.tensor(self.dims, device=self.feat.device) - 1) * self.voxel
+
+    def vertex_coords(self, x: torch.Tensor) -> torch.Tensor:
+        """World points ``(N, 3)`` to fractional vertex coordinates ``(N, 3)``."""
+        return (x - self.origin) / self.voxel
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Features ``(N, C)`` at world points ``(N, 3)``."""
+        if x.dim() != 2 or x.shape[-1] != 3:
+            raise ShapeError(f"grid query points must be (N, 3), got {tuple(x.shape)}")
+        return trilinear(self.feat, self.vertex_coords(x))
+
+    @torch.no_grad()
+    def reallocate(self, bounds: torch.Tensor, generator: torch.Generator | None = None) -> bool:
+        """Grow to cover ``bounds`` ``(2, 3)``; existing vertices keep their features.
+
+        Returns True when a new parameter was allocated (optimisers must then be rebuilt).
+        """
+        old_i0 = self.index0.tolist()
+        old_dims = list(self.dims)
+        new_i0, new_dims = lattice_range(bounds, self.voxel)
+        # Never shrink: the union of old and new ranges.
+        lo = [min(a, b) for a, b in zip(old_i0, new_i0)]
+        hi = [max(a + n, b + m) for a, n, b, m in zip(old_i0, old_dims, new_i0, new_dims)]
+        dims = [h - l for h, l in zip(hi, lo)]
+        if lo == old_i0 and dims == old_dims:
+            return False
+        new = self._random((self.channels, *dims[::-1]), generator).to(self.feat.device)
+        ox, oy, oz = (a - b for a, b in zip(old_i0, lo))
+        dx, dy, dz = old_dims
+        new[..., oz:oz + dz, oy:oy + dy, ox:ox + dx] = self.feat.data
+        self.feat = nn.Parameter(new.to(self.feat.dtype), requires_grad=self.feat.requires_grad)
+        self.index0 = torch.tensor(lo, dtype=torch.int64, device=self.index0.device)
+        return True

@@ -1,0 +1,94 @@
+"""Volume rendering of the neural field along rays (NeSLAM Sec. III-C, VolSDF density).
+
+Per ray: ``w_k = alpha_k prod_{j<k} (1 - alpha_j)``, ``D = sum w_k t_k``,
+``S^2 = sum w_k (D - t_k)^2``, ``C = sum w_k c_k``; coarse weights come from the coarse grid's
+SDF, fine weights from ``s = s_mid + s_fine``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from neslam.errors import ShapeError
+from neslam.field.density import (
+    effective_beta,
+    occupancy_to_alpha,
+    sdf_to_density,
+    termination_weights,
+    weights_from_density,
+)
+
+
+def interval_lengths(t: torch.Tensor, ray_norm: torch.Tensor) -> torch.Tensor:
+    """Metric length ``(N, K)`` of the interval after each sample.
+
+    ``t`` is depth along un-normalised directions, so a step in ``t`` spans ``|d|`` metres.
+    The last sample reuses the previous interval instead of NeRF's "infinite" one: an infinite
+    interval would turn the faint free-space density of a truncated SDF into a full hit.
+    """
+    dt = t[:, 1:] - t[:, :-1]
+    dt = torch.cat([dt, dt[:, -1:]], dim=-1) if t.shape[1] > 1 else torch.ones_like(t)
+    return dt * ray_norm[:, None]
+
+
+def sdf_weights(
+    sdf: torch.Tensor, t: torch.Tensor, ray_norm: torch.Tensor, beta: torch.Tensor | float
+) -> torch.Tensor:
+    """Termination weights ``(N, K)`` of SDF samples ``(N, K)`` at distances ``t`` ``(N, K)``."""
+    return weights_from_density(sdf_to_density(sdf, beta), interval_lengths(t, ray_norm))
+
+
+def occupancy_weights(logits: torch.Tensor) -> torch.Tensor:
+    """Termination weights ``(N, K)`` of the occupancy variant from logits ``(N, K)``."""
+    return termination_weights(occupancy_to_alpha(logits))
+
+
+def expected_depth(weights: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rendered depth ``(N,)`` and its variance ``(N,)`` under the weights."""
+    depth = (weights * t).sum(-1)
+    var = (weights * (depth[:, None] - t) ** 2).sum(-1)
+    return depth, var
+
+
+def render_rays(
+    field, origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor, stage: str = "color"
+) -> dict[str, torch.Tensor]:
+    """Render ``N`` rays of a :class:`~neslam.field.NeuralField` at sample distances ``t``.
+
+    Args:
+        origins, dirs: ``(N, 3)`` world ray origins and directions with camera z = 1 (not
+            normalised, so ``t`` is depth).
+        t: ``(N, K)`` sorted sample depths (:func:`neslam.render.sample_along_rays`).
+        stage: ``"mid"``, ``"fine"`` or ``"color"`` (see ``NeuralField.query``).
+
+    Returns:
+        ``depth``, ``var`` (fine, S^2), ``depth_coarse``, ``var_coarse`` ``(N,)``,
+        ``weights``, ``weights_coarse``, ``sdf`` ``(N, K)``, ``acc`` ``(N,)`` (sum of fine
+        weights), and ``color`` ``(N, 3)`` only for ``stage == "color"``.
+    """
+    if origins.shape != dirs.shape or origins.dim() != 2 or origins.shape[-1] != 3:
+        raise ShapeError(f"origins/dirs must both be (N, 3), got {tuple(origins.shape)} and "
+                         f"{tuple(dirs.shape)}")
+    if t.dim() != 2 or t.shape[0] != origins.shape[0]:
+        raise ShapeError(f"t must be (N, K) with N={origins.shape[0]}, got {tuple(t.shape)}")
+    n, k = t.shape
+    pts = origins[:, None, :] + t[..., None] * dirs[:, None, :]
+    q = field.query(pts.reshape(-1, 3), stage)
+    sdf = q["sdf"].view(n, k)
+    sdf_c = q["sdf_coarse"].view(n, k)
+    if field.cfg.sdf:
+        beta = effective_beta(field.beta, field.cfg.beta_min)
+        norm = dirs.norm(dim=-1)
+        w = sdf_weights(sdf, t, norm, beta)
+        w_c = sdf_weights(sdf_c, t, norm, beta)
+    else:
+        # The sdf* keys of the occupancy variant are negated logits.
+        w = occupancy_weights(-sdf)
+        w_c = occupancy_weights(-sdf_c)
+    depth, var = expected_depth(w, t)
+    depth_c, var_c = expected_depth(w_c, t)
+    out = {"depth": depth, "var": var, "depth_coarse": depth_c, "var_coarse": var_c,
+           "weights": w, "weights_coarse": w_c, "sdf": sdf, "acc": w.sum(-1)}
+    if "color" in q:
+        out["color"] = (w[..., None] * q["color"].view(n, k, 3)).sum(1)
+    return out
