@@ -1,0 +1,121 @@
+"""Descriptor matching and the ICP-style keypoint reprojection loss of NeSLAM tracking.
+
+``keypoint_icp_loss`` is L_ICP (paper Sec. III-E): previous-frame keypoints are lifted with
+the previous depth, moved by the current pose estimate, projected into the current frame
+and compared in pixels (L1) with their matched current keypoints. It is differentiable
+w.r.t. ``T_cur_prev`` through :mod:`neslam.geometry`.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from neslam.errors import ShapeError
+from neslam.geometry import project, transform_points, unproject
+
+
+def mutual_nn_match(
+    desc_a: torch.Tensor, desc_b: torch.Tensor, max_distance: float | None = 0.9
+) -> torch.Tensor:
+    """Mutual nearest neighbours of unit descriptors ``(N, D)`` and ``(M, D)``.
+
+    Returns ``(P, 2)`` long index pairs ``(i_a, j_b)``; ``max_distance`` (Euclidean,
+    unit vectors: ``sqrt(2 - 2 cos)``) rejects weak pairs.
+    """
+    if desc_a.dim() != 2 or desc_b.dim() != 2 or desc_a.shape[1] != desc_b.shape[1]:
+        raise ShapeError(f"descriptors must be (N, D) and (M, D), got {desc_a.shape}, "
+                         f"{desc_b.shape}")
+    if desc_a.shape[0] == 0 or desc_b.shape[0] == 0:
+        return torch.zeros(0, 2, dtype=torch.long, device=desc_a.device)
+    sim = desc_a @ desc_b.t()
+    ab = sim.argmax(1)
+    ba = sim.argmax(0)
+    i = torch.arange(desc_a.shape[0], device=desc_a.device)
+    keep = ba[ab] == i
+    if max_distance is not None:
+        dist = torch.sqrt(torch.clamp(2 - 2 * sim[i, ab], min=0))
+        keep &= dist <= max_distance
+    return torch.stack([i[keep], ab[keep]], 1)
+
+
+def sample_depth_nearest(depth: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Depth ``(H, W)`` at pixels ``(N, 2)`` (nearest pixel; 0 outside the image)."""
+    H, W = depth.shape
+    u = uv[:, 0].round().long()
+    v = uv[:, 1].round().long()
+    ok = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    out = torch.zeros(uv.shape[0], dtype=depth.dtype, device=depth.device)
+    out[ok] = depth[v[ok], u[ok]]
+    return out
+
+
+def project_keypoints(
+    kp_uv: torch.Tensor, depth: torch.Tensor, T_dst_src: torch.Tensor, K: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Move source keypoints ``(N, 2)`` with per-point depth ``(N,)`` into a destination view.
+
+    Returns the destination pixels ``(N, 2)`` and a mask ``(N,)`` of points with depth and
+    in front of the destination camera.
+    """
+    pts = unproject(kp_uv, depth[:, None], K)
+    pts_dst = transform_points(T_dst_src, pts)
+    uv = project(pts_dst, K)
+    return uv, (depth > 0) & (pts_dst[:, 2] > 1e-3)
+
+
+def keypoint_icp_loss(
+    kp_prev_uv: torch.Tensor,
+    depth_prev: torch.Tensor,
+    kp_cur_uv: torch.Tensor,
+    T_cur_prev: torch.Tensor,
+    K: torch.Tensor,
+    match_idx: torch.Tensor | None = None,
+    max_px: float | None = None,
+) -> torch.Tensor:
+    """Mean L1 pixel error of matched keypoints after reprojection (the paper's L_ICP).
+
+    Args:
+        kp_prev_uv: ``(N, 2)`` previous-frame keypoints.
+        depth_prev: ``(H, W)`` previous depth image, or ``(N,)`` depths of the keypoints.
+        kp_cur_uv: ``(M, 2)`` current-frame keypoints.
+        T_cur_prev: ``(4, 4)`` previous-camera -> current-camera transform (differentiable).
+        K: ``(3, 3)`` camera matrix.
+        match_idx: ``(P, 2)`` pairs ``(i_prev, j_cur)`` (e.g. :func:`mutual_nn_match`);
+            ``None`` matches each projection to the nearest current keypoint in pixels,
+            the ICP correspondence step.
+        max_px: pairs farther apart than this after projection are ignored (outliers).
+
+    Returns:
+        scalar loss in pixels (0 with no valid pair, still attached to the graph).
+    """
+    if kp_prev_uv.dim() != 2 or kp_prev_uv.shape[-1] != 2:
+        raise ShapeError(f"kp_prev_uv must be (N, 2), got {tuple(kp_prev_uv.shape)}")
+    if kp_cur_uv.dim() != 2 or kp_cur_uv.shape[-1] != 2:
+        raise ShapeError(f"kp_cur_uv must be (M, 2), got {tuple(kp_cur_uv.shape)}")
+    if T_cur_prev.shape[-2:] != (4, 4):
+        raise ShapeError(f"T_cur_prev must be (4, 4), got {tuple(T_cur_prev.shape)}")
+    dtype = T_cur_prev.dtype
+    kp_prev_uv, kp_cur_uv, K = kp_prev_uv.to(dtype), kp_cur_uv.to(dtype), K.to(dtype)
+    if depth_prev.dim() == 2:
+        d = sample_depth_nearest(depth_prev.to(dtype), kp_prev_uv)
+    elif depth_prev.shape == kp_prev_uv.shape[:1]:
+        d = depth_prev.to(dtype)
+    else:
+        raise ShapeError(f"depth_prev must be (H, W) or (N,), got {tuple(depth_prev.shape)}")
+    T = T_cur_prev[0] if T_cur_prev.dim() == 3 else T_cur_prev
+    if match_idx is None:
+        proj, ok = project_keypoints(kp_prev_uv, d, T, K)
+        if kp_cur_uv.shape[0] == 0:
+            return T.sum() * 0.0
+        # correspondence search is not differentiated: the pose moves the projections only
+        j = torch.cdist(proj.detach(), kp_cur_uv).argmin(1)
+    else:
+        i, j = match_idx[:, 0].long(), match_idx[:, 1].long()
+        proj, ok = project_keypoints(kp_prev_uv[i], d[i], T, K)
+    target = kp_cur_uv[j]
+    err = (proj - target).abs().sum(-1)
+    if max_px is not None:
+        ok = ok & (err.detach() <= max_px)
+    if not bool(ok.any()):
+        return T.sum() * 0.0
+    return err[ok].mean()
