@@ -1,0 +1,191 @@
+"""Bookkeeping every tracking baseline shares: results, motion model, lost frames, output.
+
+The trackers themselves are pure (frames in, poses out); this module turns their per-frame
+answers into a :class:`TrackResult` and writes it atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from neslam.data.frame import RGBDDataset, RGBDFrame
+from neslam.data.trajectory import write_tum_trajectory
+from neslam.errors import DataError
+from neslam.geometry import pose_inverse, se3_exp, se3_log, so3_log
+
+
+@dataclass
+class TrackResult:
+    """Output of one tracking run.
+
+    Attributes:
+        name: method name.
+        timestamps: ``(N,)`` seconds of the frames with a pose.
+        poses: ``(N, 4, 4)`` camera-to-world estimates.
+        lost: ``(N,)`` True where the pose came from the motion model, not from tracking.
+        frame_times: ``(N,)`` seconds spent on each frame.
+        indices: ``(N,)`` dataset indices of the rows (all frames for odometry, registered
+            frames only for COLMAP).
+        extra: method-specific figures (keyframes, registration rate, ...).
+    """
+
+    name: str
+    timestamps: np.ndarray
+    poses: np.ndarray
+    lost: np.ndarray
+    frame_times: np.ndarray
+    indices: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def frames_lost(self) -> int:
+        return int(np.count_nonzero(self.lost))
+
+    def summary(self) -> dict:
+        n = len(self.frame_times)
+        return {
+            "name": self.name,
+            "frames": int(len(self.poses)),
+            "frames_lost": self.frames_lost,
+            "seconds_per_frame": float(np.mean(self.frame_times)) if n else 0.0,
+            "seconds_per_frame_std": float(np.std(self.frame_times)) if n else 0.0,
+            "seconds_total": float(np.sum(self.frame_times)),
+            **self.extra,
+        }
+
+
+def relative_motion(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation (deg) of ``T_a^-1 T_b`` for two ``(4, 4)`` poses."""
+    rel = pose_inverse(torch.from_numpy(T_a)) @ torch.from_numpy(T_b)
+    angle = float(so3_log(rel[None, :3, :3]).norm()) * 180.0 / np.pi
+    return float(rel[:3, 3].norm()), angle
+
+
+def orthonormalize(T: np.ndarray) -> np.ndarray:
+    """Nearest rigid transform (SVD projection of the rotation) of a ``(4, 4)`` matrix.
+
+    OpenCV returns float32-accurate rotations; chained over hundreds of frames they drift
+    out of SO(3) far enough for the trajectory writer to refuse them.
+    """
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        R = U @ np.diag([1.0, 1.0, -1.0]) @ Vt
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R, T[:3, 3]
+    return out
+
+
+class MotionModel:
+    """Constant-velocity prediction from the last two tracked poses.
+
+    The velocity is the last relative motion ``T_prev^-1 T_last``; after a loss it is damped
+    in the tangent space, since a camera is more likely to have slowed down than to keep
+    going at full speed.
+    """
+
+    def __init__(self, damping: float = 0.9):
+        self.damping = damping
+        self.last: np.ndarray | None = None
+        self.step = np.eye(4)
+
+    def update(self, T: np.ndarray) -> None:
+        if self.last is not None:
+            self.step = (pose_inverse(torch.from_numpy(self.last)) @ torch.from_numpy(T)).numpy()
+        self.last = T.copy()
+
+    def predict(self) -> np.ndarray:
+        if self.last is None:
+            return np.eye(4)
+        return self.last @ self.step
+
+    def coast(self) -> np.ndarray:
+        """Predict and accept the prediction (a lost frame), damping the velocity."""
+        T = self.predict()
+        xi = se3_log(torch.from_numpy(self.step)[None]) * self.damping
+        self.step = se3_exp(xi)[0].numpy()
+        self.last = T
+        return T
+
+
+def frame_usable(frame: RGBDFrame, min_valid: float = 0.05) -> bool:
+    """Whether a frame has enough valid depth and texture to be tracked at all."""
+    depth_ok = np.count_nonzero(frame.depth > 0) >= min_valid * frame.depth.size
+    return bool(depth_ok and float(np.std(frame.color)) > 1e-3)
+
+
+def gray_u8(frame: RGBDFrame) -> np.ndarray:
+    """``(H, W)`` uint8 grey image of a frame."""
+    import cv2
+
+    rgb = np.clip(frame.color * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+def run_tracker(tracker, dataset: RGBDDataset, name: str, progress: bool = True) -> TrackResult:
+    """Feed every frame of ``dataset`` to ``tracker.track(frame) -> (T_wc, ok)``."""
+    if len(dataset) == 0:
+        raise DataError("dataset has no frames", getattr(dataset, "root", None))
+    poses, lost, times, stamps = [], [], [], []
+    for frame in tqdm(dataset, desc=name, disable=not progress, leave=False):
+        t0 = time.perf_counter()
+        T, ok = tracker.track(frame)
+        times.append(time.perf_counter() - t0)
+        poses.append(T)
+        lost.append(not ok)
+        stamps.append(frame.timestamp)
+    extra = tracker.stats() if hasattr(tracker, "stats") else {}
+    return TrackResult(
+        name=name,
+        timestamps=np.asarray(stamps, dtype=np.float64),
+        poses=np.stack(poses).astype(np.float64),
+        lost=np.asarray(lost, dtype=bool),
+        frame_times=np.asarray(times),
+        indices=np.arange(len(poses)),
+        extra=extra,
+    )
+
+
+def write_json_atomic(path: str | Path, data) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2, default=_json_default)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def save_result(result: TrackResult, out_dir: str | Path) -> Path:
+    """Write ``trajectory.txt`` (TUM) and ``stats.json`` into ``out_dir``; returns the former."""
+    out_dir = Path(out_dir)
+    traj = out_dir / "trajectory.txt"
+    if len(result.poses):
+        write_tum_trajectory(traj, result.timestamps, result.poses)
+    stats = result.summary()
+    stats["lost_indices"] = np.flatnonzero(result.lost).tolist()
+    write_json_atomic(out_dir / "stats.json", stats)
+    return traj

@@ -1,0 +1,45 @@
+"""``neslam bench --config configs/bench.yaml --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from neslam.bench.config import REPO_ROOT
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=str(REPO_ROOT / "configs" / "bench.yaml"),
+                   help="benchmark YAML (default: configs/bench.yaml)")
+    p.add_argument("--out", default="runs/bench", help="output folder")
+    p.add_argument("--datasets", nargs="*", help="only these dataset names")
+    p.add_argument("--methods", nargs="*", help="only these method names")
+    p.add_argument("--repeats", type=int, help="timing repeats per row (overrides the config)")
+    p.add_argument("--device", help="device for the neural system (cpu, cuda)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def main(args) -> int:
+    from neslam.bench.config import load_bench_config
+    from neslam.bench.report import markdown_table, write_report
+    from neslam.bench.suite import run_suite
+    from neslam.errors import ConfigError
+
+    cfg = load_bench_config(args.config)
+    if args.repeats is not None:
+        if args.repeats < 1:
+            raise ConfigError("--repeats", f"must be >= 1, got {args.repeats}")
+        cfg.repeats = args.repeats
+    if args.device:
+        cfg.device = args.device
+    for flag, names, known in (("--datasets", args.datasets, [d.name for d in cfg.datasets]),
+                               ("--methods", args.methods, [m.name for m in cfg.methods])):
+        bad = sorted(set(names or []) - set(known))
+        if bad:
+            raise ConfigError(flag, f"unknown name(s) {bad}; known: {known}")
+    result = run_suite(cfg, args.out, progress=not args.quiet, only_datasets=args.datasets,
+                       only_methods=args.methods)
+    paths = write_report(result, Path(args.out))
+    print(markdown_table(result["rows"]))
+    print(f"wrote {paths['md']} and {paths['json']}")
+    return 0

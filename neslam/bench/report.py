@@ -1,0 +1,209 @@
+"""results.json, results.md and the plots of a benchmark run (all written atomically)."""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from neslam.baselines.common import write_json_atomic
+
+# (key, header, format) of the main table
+COLUMNS = [
+    ("method", "method", "{}"),
+    ("ate_rmse_cm", "ATE RMSE [cm]", "{:.2f}"),
+    ("ate_mean_cm", "ATE mean [cm]", "{:.2f}"),
+    ("ate_median_cm", "ATE median [cm]", "{:.2f}"),
+    ("rpe_trans_cm", "RPE-30 t [cm]", "{:.2f}"),
+    ("rpe_rot_deg", "RPE-30 R [deg]", "{:.2f}"),
+    ("acc_cm", "Acc [cm]", "{:.2f}"),
+    ("comp_cm", "Comp [cm]", "{:.2f}"),
+    ("comp_ratio", "Comp-ratio [%]", "{:.1f}"),
+    ("depth_l1_cm", "Depth L1 [cm]", "{:.2f}"),
+    ("psnr", "PSNR [dB]", "{:.2f}"),
+    ("frames_lost", "lost", "{}"),
+    ("registration_rate", "registered", "{:.0%}"),
+    ("s_per_frame", "s/frame", "{:.3f}"),
+    ("time_ratio", "time ratio", "{:.2f}"),
+    ("peak_rss_mb", "peak RSS [MB]", "{:.0f}"),
+]
+
+
+def _fmt(row: dict, key: str, fmt: str) -> str:
+    v = row.get(key)
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    if key == "s_per_frame" and row.get("track_s_per_frame_std") is not None:
+        return f"{v:.3f} (±{row['track_s_per_frame_std']:.3f})"
+    if key == "registration_rate" and row.get("submitted"):
+        return f"{v:.0%} ({row['registered']}/{row['submitted']})"
+    return fmt.format(v)
+
+
+def markdown_table(rows: list[dict], rpe_delta: int = 30) -> str:
+    heads = [h.replace("RPE-30", f"RPE-{rpe_delta}") for _, h, _ in COLUMNS]
+    lines = ["| " + " | ".join(heads) + " | status |",
+             "|" + "---|" * (len(COLUMNS) + 1)]
+    for r in rows:
+        cells = [_fmt(r, k, f) for k, _, f in COLUMNS]
+        lines.append("| " + " | ".join(cells) + f" | {r['status']} |")
+    return "\n".join(lines)
+
+
+def results_markdown(result: dict) -> str:
+    meta = result["meta"]
+    out = ["# neslam benchmark", "",
+           f"Started {meta['started']} UTC, {meta['wall_s']:.0f} s wall, {meta['cpu_count']} CPUs. "
+           f"Time ratio = seconds per frame / that of `{meta['reference']}` on the same dataset "
+           f"in this run. s/frame is wall time including image loading; ± is the std of the "
+           f"per-frame tracking time. ATE is SE(3)-aligned (Sim(3) for COLMAP, monocular), "
+           f"RPE over {meta['rpe_delta']} frames. Acc/Comp: TSDF or neural mesh vs the GT mesh, "
+           f"completion counted on GT surface seen by the cameras.", ""]
+    by_ds: dict = {}
+    for r in result["rows"]:
+        by_ds.setdefault(r["dataset"], []).append(r)
+    for ds, rows in by_ds.items():
+        out += [f"## {ds}", "", markdown_table(rows, meta["rpe_delta"]), ""]
+        notes = [f"- {r['method']}: {n}" for r in rows for n in r.get("notes", [])]
+        if notes:
+            out += ["Notes:", *notes, ""]
+    out += ["Plots: `plots/<dataset>_trajectories.png`, `plots/<dataset>_ate.png`, "
+            "`plots/ate_bars.png`.", ""]
+    return "\n".join(out)
+
+
+def _save_fig(fig, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _top_axes(xyz: np.ndarray) -> tuple[int, int]:
+    """The two world axes of largest GT spread: a 'top view' whatever the up axis is."""
+    order = np.argsort(-np.ptp(xyz, axis=0))
+    return tuple(sorted(order[:2].tolist()))
+
+
+def write_plots(result: dict, out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plot_dir = out_dir / "plots"
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    by_ds: dict = {}
+    for key, s in result["series"].items():
+        ds, method = key.split("/", 1)
+        by_ds.setdefault(ds, {})[method] = s
+    for ds, methods in by_ds.items():
+        fig, ax = plt.subplots(figsize=(6, 5))
+        gt_drawn = False
+        for method, s in methods.items():
+            gt, est = np.asarray(s["gt_xyz"]), np.asarray(s["est_xyz"])
+            a, b = _top_axes(gt)
+            if not gt_drawn:
+                ax.plot(gt[:, a], gt[:, b], "k-", lw=2, label="ground truth")
+                gt_drawn = True
+            ax.plot(est[:, a], est[:, b], "-", lw=1, label=method)
+        ax.set_xlabel("xyz"[a] + " [m]")
+        ax.set_ylabel("xyz"[b] + " [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(f"{ds}: trajectories (aligned), top view")
+        ax.legend(fontsize=7)
+        p = plot_dir / f"{ds}_trajectories.png"
+        _save_fig(fig, p)
+        plt.close(fig)
+        written.append(p)
+
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        for method, s in methods.items():
+            ax.plot(s["t"], s["ate_err_cm"], lw=1, label=method)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("position error [cm]")
+        ax.set_title(f"{ds}: ATE over time")
+        ax.legend(fontsize=7)
+        p = plot_dir / f"{ds}_ate.png"
+        _save_fig(fig, p)
+        plt.close(fig)
+        written.append(p)
+
+    rows = [r for r in result["rows"] if r.get("ate_rmse_cm") is not None]
+    if rows:
+        datasets = list(dict.fromkeys(r["dataset"] for r in rows))
+        methods = list(dict.fromkeys(r["method"] for r in rows))
+        fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(datasets) * len(methods) / 2), 4))
+        w = 0.8 / len(methods)
+        for j, m in enumerate(methods):
+            vals = [next((r["ate_rmse_cm"] for r in rows if r["dataset"] == d
+                          and r["method"] == m), np.nan) for d in datasets]
+            ax.bar(np.arange(len(datasets)) + j * w, vals, w, label=m)
+        ax.set_xticks(np.arange(len(datasets)) + 0.4 - w / 2)
+        ax.set_xticklabels(datasets, fontsize=8)
+        ax.set_ylabel("ATE RMSE [cm]")
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+        ax.set_title("ATE RMSE per method")
+        p = plot_dir / "ate_bars.png"
+        _save_fig(fig, p)
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def write_report(result: dict, out_dir: str | Path) -> dict:
+    """Write results.json, results.md and plots/ into ``out_dir``; returns their paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plots = write_plots(result, out_dir)
+    write_json_atomic(out_dir / "results.json", _clean(result))
+    md = out_dir / "results.md"
+    fd, tmp = tempfile.mkstemp(dir=out_dir, prefix="results.md", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(results_markdown(result))
+    os.replace(tmp, md)
+    return {"json": out_dir / "results.json", "md": md, "plots": plots}
+
+
+def _clean(x):
+    """JSON has no NaN: non-finite floats become null."""
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def merge_results(results: list[dict]) -> dict:
+    """Merge several runs' results: rows keyed by (dataset, method), later runs win.
+
+    Each row keeps the time ratio of its own run (every run has its own reference row), so
+    ratios stay same-invocation comparisons.
+    """
+    rows: dict = {}
+    series: dict = {}
+    for res in results:
+        for r in res["rows"]:
+            rows[(r["dataset"], r["method"])] = r
+        series.update(res.get("series", {}))
+    order = list(dict.fromkeys(r["dataset"] for res in results for r in res["rows"]))
+    merged = sorted(rows.values(), key=lambda r: order.index(r["dataset"]))
+    meta = dict(results[0]["meta"])
+    meta["wall_s"] = sum(r["meta"].get("wall_s", 0.0) for r in results)
+    meta["merged_runs"] = [r["meta"].get("started") for r in results]
+    return {"rows": merged, "series": series, "meta": meta}
