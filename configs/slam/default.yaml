@@ -1,0 +1,75 @@
+# NeSLAM defaults: exactly the dataclass defaults of neslam/slam/config.py (a test checks it).
+# Dataset configs inherit this file and change only what differs. Any value can be overridden on
+# the command line: neslam run DATA --set mapping.iters=40 --set tracking.lr=0.002
+# tracking.lr: 0 = per-dataset value (neslam.slam.config.TRACKING_LR);
+# mapping.window: 0 = per-dataset value (5 room-size, 10 large scenes).
+dataset: auto
+seed: 0
+device: cpu
+mode: sequential
+mapping_only: false
+threads: 1
+field: {}
+decoder_weights: ''
+render:
+  near: 0.1
+  far: 6.0
+  n_strat: 32
+  n_surface: 16
+  surface_std_min: 0.03
+prior:
+  kind: sensor
+  sensor_a: 0.0012
+  sensor_b: 0.0019
+  sensor_z0: 0.4
+  scale: 1.0
+  floor: 0.01
+  constant: 0.02
+tracking:
+  iters: 8
+  n_pixels: 384
+  n_strat: 8
+  n_surface: 16
+  lr: 0.0
+  color_weight: 0.15
+  edge: 8
+  max_loss_ratio: 3.0
+  max_translation: 0.15
+  max_rotation_deg: 15.0
+  min_valid_pixels: 30
+mapping:
+  every: 5
+  iters: 15
+  first_iters: 60
+  n_pixels: 512
+  window: 0
+  keyframe_every: 5
+  mid_ratio: 0.4
+  fine_ratio: 0.6
+  lr_mid: 0.05
+  lr_mid_joint: 0.05
+  lr_fine: 0.05
+  lr_coarse: 0.05
+  lr_color: 0.05
+  lr_decoder: 0.005
+  color_weight: 0.3
+  eikonal_weight: 0.1
+  eikonal_points: 1024
+  sdf_weight: 10.0
+  sdf_band: 0.1
+  sdf_rays: 256
+  sdf_samples: 16
+  min_render_std: 0.05
+  bounds_margin: 0.5
+  min_valid_ratio: 0.02
+mesh:
+  voxel: 0.05
+  cull: true
+  depth_tol: 0.1
+  chunk: 65536
+output:
+  n_renders: 3
+  render_strat: 8
+  render_surface: 16
+  render_chunk: 4096
+  mesh: true

@@ -1,0 +1,378 @@
+"""SLAM configuration: dataclass defaults, YAML on top, ``--set a.b=c`` overrides on top of that.
+
+Every value is checked once, in :meth:`SLAMConfig.validate`, so that a typo or an out-of-range
+number fails before a run starts, with a :class:`~neslam.errors.ConfigError` naming the field
+(``mapping.iters``, not "bad value").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass
+from dataclasses import field as dc_field
+from pathlib import Path
+
+import yaml
+
+from neslam.errors import ConfigError
+
+# Sec. IV-A tracking learning rates. They were tuned for the paper's (quaternion, translation)
+# parameterisation; ours is a right se(3) increment on PoseParameter, where a unit step moves
+# the camera ~1 m / 1 rad, so the values below are our own, measured on the synthetic room and
+# tum_fr1_rpy_200 (see benchmarks/slam_benchmark.py); the paper's value is given alongside.
+TRACKING_LR = {
+    "replica": 1e-3,  # paper 1e-3
+    "scannet": 5e-4,  # paper 5e-4
+    "tum": 2e-3,  # paper 1e-2: far too large for a unit-scale se(3) step
+    "synthetic": 1e-3,  # measured: 2.7 cm / 1.2 deg -> 0.8 cm / 0.3 deg; 3e-3 overshoots
+}
+# Room-size scenes use 5 active mapping frames, large real scenes 10 (Sec. IV-A).
+WINDOW = {"replica": 5, "synthetic": 5, "tum": 10, "scannet": 10}
+
+DATASET_KINDS = ("auto", "tum", "replica", "scannet", "synthetic")
+
+
+@dataclass
+class RenderConfig:
+    near: float = 0.1  # metres along camera z
+    far: float = 6.0
+    n_strat: int = 32
+    n_surface: int = 16
+    # Surface samples are drawn from N(D, max(S, this)^2): the sensor S (~5 mm at 2 m) is far
+    # narrower than the surface error of a young map, which would then fall between samples.
+    surface_std_min: float = 0.03
+
+
+@dataclass
+class PriorConfig:
+    """Depth prior (D, S) given to the sampler and the depth losses."""
+
+    kind: str = "sensor"  # "sensor": S from the Kinect noise model; "constant": S = constant
+    # S = scale * (a + b * (z - z0)^2): the axial noise of a structured-light sensor
+    # (Nguyen et al. 2012), in metres.
+    sensor_a: float = 0.0012
+    sensor_b: float = 0.0019
+    sensor_z0: float = 0.4
+    scale: float = 1.0
+    floor: float = 0.01  # lower bound on S: keeps the NLL loss and sampling well conditioned
+    constant: float = 0.02
+
+
+@dataclass
+class TrackingConfig:
+    iters: int = 8
+    n_pixels: int = 384
+    # Tracking rays always have a depth prior near the surface, so fewer stratified samples
+    # than mapping suffice (CPU budget); the surface samples do the work.
+    n_strat: int = 8
+    n_surface: int = 16
+    lr: float = 0.0  # 0 = the per-dataset value of TRACKING_LR
+    color_weight: float = 0.15  # lambda_1, Sec. IV-A
+    edge: int = 8  # pixels ignored at the border (undistortion / depth-edge artefacts)
+    # failure detection: the optimised pose is rejected (motion model used instead) when
+    # the loss is non-finite, ends above `max_loss_ratio` x its start, or the pose jumps more
+    # than these from the constant-velocity guess.
+    max_loss_ratio: float = 3.0
+    max_translation: float = 0.15  # metres
+    max_rotation_deg: float = 15.0
+    min_valid_pixels: int = 30  # fewer valid depth pixels: colour-only tracking
+
+
+@dataclass
+class MappingConfig:
+    every: int = 5  # map every k frames
+    iters: int = 15
+    first_iters: int = 60  # the first frame builds the map from nothing
+    n_pixels: int = 512
+    window: int = 0  # active keyframes; 0 = per-dataset value of WINDOW
+    keyframe_every: int = 5
+    # stage split of each mapping call: mid only, then mid + fine, then everything (Sec. III-E)
+    mid_ratio: float = 0.4
+    fine_ratio: float = 0.6
+    # NICE-SLAM's stage rates (0.1 / 0.005 / 0.001) left fresh grids of our decoders stuck;
+    # 0.05 for every grid was the best of the few settings measured on an 80x60 room.
+    lr_mid: float = 0.05
+    lr_mid_joint: float = 0.05
+    lr_fine: float = 0.05
+    lr_coarse: float = 0.05
+    lr_color: float = 0.05
+    lr_decoder: float = 0.005
+    color_weight: float = 0.3  # lambda_c
+    eikonal_weight: float = 0.1  # lambda_e
+    eikonal_points: int = 1024
+    # direct SDF supervision from depth (see mapper.projective_sdf_loss); 0 = paper losses only
+    sdf_weight: float = 10.0
+    sdf_band: float = 0.1
+    sdf_rays: int = 256  # rays per iteration whose samples get the SDF supervision
+    sdf_samples: int = 16  # extra uniform samples per such ray in [near, D + band]
+    min_render_std: float = 0.05  # floor on the rendered S_hat inside the depth NLL (metres)
+    bounds_margin: float = 0.5  # metres of free space kept around observed points
+    min_valid_ratio: float = 0.02  # frames with less valid depth are not mapped
+
+
+@dataclass
+class MeshConfig:
+    voxel: float = 0.05  # marching-cubes step (metres)
+    cull: bool = True
+    depth_tol: float = 0.1  # metres behind the observed surface still counted as seen
+    chunk: int = 65536
+
+
+@dataclass
+class OutputConfig:
+    n_renders: int = 3  # frames rendered into renders/ and used for Depth L1 / PSNR
+    render_strat: int = 8  # samples per ray of those renders (all rays have a prior)
+    render_surface: int = 16
+    render_chunk: int = 4096
+    mesh: bool = True
+
+
+@dataclass
+class SLAMConfig:
+    dataset: str = "auto"  # selects the tracking lr and window presets
+    seed: int = 0
+    device: str = "cpu"
+    mode: str = "sequential"  # or "parallel": tracking and mapping threads
+    mapping_only: bool = False  # use ground-truth poses, map only
+    # torch intra-op threads, 0 = torch default. 1 by default: on a busy 2-core machine two
+    # OpenMP threads per op ran 10-30x slower than one (measured), and the parallel mode
+    # already keeps both cores busy with its two threads.
+    threads: int = 1
+    field: dict = dc_field(default_factory=dict)  # overrides of neslam.field.FieldConfig
+    decoder_weights: str = ""  # pretrained geometry decoders; "" = the shipped file
+    render: RenderConfig = dc_field(default_factory=RenderConfig)
+    prior: PriorConfig = dc_field(default_factory=PriorConfig)
+    tracking: TrackingConfig = dc_field(default_factory=TrackingConfig)
+    mapping: MappingConfig = dc_field(default_factory=MappingConfig)
+    mesh: MeshConfig = dc_field(default_factory=MeshConfig)
+    output: OutputConfig = dc_field(default_factory=OutputConfig)
+
+    # --- presets --------------------------------------------------------------------------
+    def kind(self) -> str:
+        return "synthetic" if self.dataset == "auto" else self.dataset
+
+    def tracking_lr(self) -> float:
+        return self.tracking.lr if self.tracking.lr > 0 else TRACKING_LR[self.kind()]
+
+    def window(self) -> int:
+        return self.mapping.window if self.mapping.window > 0 else WINDOW[self.kind()]
+
+    # --- (de)serialisation --------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_yaml_preset(cls, name: str, overrides: list[str] | None = None) -> SLAMConfig:
+        """``configs/slam/<name>.yaml`` of the repository (defaults if it is not there)."""
+        path = Path(__file__).resolve().parents[2] / "configs" / "slam" / f"{name}.yaml"
+        return load_config(path if path.is_file() else None, overrides)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SLAMConfig:
+        cfg = _build(cls, d, "")
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        _check_choice("dataset", self.dataset, DATASET_KINDS)
+        _check_choice("mode", self.mode, ("sequential", "parallel"))
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ConfigError("device", f"must be 'cpu' or 'cuda[:N]', got '{self.device}'")
+        _check_range("threads", self.threads, 0, 256)
+        _check_range("seed", self.seed, 0, 2**63 - 1)
+        r = self.render
+        _check_range("render.near", r.near, 1e-4, 100, lo_open=False)
+        _check_range("render.far", r.far, r.near, 1000, lo_open=True)
+        _check_range("render.n_strat", r.n_strat, 0, 1024)
+        _check_range("render.n_surface", r.n_surface, 0, 1024)
+        _check_range("render.surface_std_min", r.surface_std_min, 0, 10)
+        if r.n_strat + r.n_surface < 2:
+            raise ConfigError("render.n_strat", "n_strat + n_surface must be >= 2")
+        p = self.prior
+        _check_choice("prior.kind", p.kind, ("sensor", "constant"))
+        for name in ("sensor_a", "sensor_b", "sensor_z0"):
+            _check_range(f"prior.{name}", getattr(p, name), 0, 10)
+        _check_range("prior.scale", p.scale, 0, 100, lo_open=True)
+        _check_range("prior.floor", p.floor, 0, 10, lo_open=True)
+        _check_range("prior.constant", p.constant, 0, 10, lo_open=True)
+        t = self.tracking
+        _check_range("tracking.iters", t.iters, 0, 10_000)
+        _check_range("tracking.n_pixels", t.n_pixels, 1, 1_000_000)
+        _check_range("tracking.lr", t.lr, 0, 1)
+        _check_range("tracking.n_strat", t.n_strat, 0, 1024)
+        _check_range("tracking.n_surface", t.n_surface, 0, 1024)
+        if t.n_strat + t.n_surface < 2:
+            raise ConfigError("tracking.n_strat", "n_strat + n_surface must be >= 2")
+        _check_range("tracking.color_weight", t.color_weight, 0, 100)
+        _check_range("tracking.edge", t.edge, 0, 1000)
+        _check_range("tracking.max_loss_ratio", t.max_loss_ratio, 1, 1e6)
+        _check_range("tracking.max_translation", t.max_translation, 0, 100, lo_open=True)
+        _check_range("tracking.max_rotation_deg", t.max_rotation_deg, 0, 180, lo_open=True)
+        _check_range("tracking.min_valid_pixels", t.min_valid_pixels, 1, 1_000_000)
+        m = self.mapping
+        _check_range("mapping.every", m.every, 1, 10_000)
+        _check_range("mapping.iters", m.iters, 1, 100_000)
+        _check_range("mapping.first_iters", m.first_iters, 1, 100_000)
+        _check_range("mapping.n_pixels", m.n_pixels, 1, 10_000_000)
+        _check_range("mapping.window", m.window, 0, 1000)
+        _check_range("mapping.keyframe_every", m.keyframe_every, 1, 10_000)
+        _check_range("mapping.mid_ratio", m.mid_ratio, 0, 1)
+        _check_range("mapping.fine_ratio", m.fine_ratio, m.mid_ratio, 1)
+        for name in ("lr_mid", "lr_mid_joint", "lr_fine", "lr_coarse", "lr_color", "lr_decoder"):
+            _check_range(f"mapping.{name}", getattr(m, name), 0, 10)
+        _check_range("mapping.color_weight", m.color_weight, 0, 100)
+        _check_range("mapping.eikonal_weight", m.eikonal_weight, 0, 100)
+        _check_range("mapping.eikonal_points", m.eikonal_points, 0, 10_000_000)
+        _check_range("mapping.sdf_weight", m.sdf_weight, 0, 1e6)
+        _check_range("mapping.sdf_band", m.sdf_band, 0, 10, lo_open=True)
+        _check_range("mapping.sdf_rays", m.sdf_rays, 0, 10_000_000)
+        _check_range("mapping.sdf_samples", m.sdf_samples, 0, 10_000)
+        _check_range("mapping.min_render_std", m.min_render_std, 0, 10)
+        _check_range("mapping.bounds_margin", m.bounds_margin, 0, 100)
+        _check_range("mapping.min_valid_ratio", m.min_valid_ratio, 0, 1)
+        _check_range("mesh.voxel", self.mesh.voxel, 1e-3, 10)
+        _check_range("mesh.depth_tol", self.mesh.depth_tol, 0, 10)
+        _check_range("mesh.chunk", self.mesh.chunk, 1, 100_000_000)
+        _check_range("output.n_renders", self.output.n_renders, 0, 10_000)
+        _check_range("output.render_chunk", self.output.render_chunk, 1, 10_000_000)
+        _check_range("output.render_strat", self.output.render_strat, 0, 1024)
+        _check_range("output.render_surface", self.output.render_surface, 1, 1024)
+
+
+# --- loading -----------------------------------------------------------------------------------
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> SLAMConfig:
+    """Defaults, then the YAML file ``path`` (which may ``inherit:`` another), then overrides."""
+    data: dict = {}
+    if path is not None:
+        data = read_yaml(path)
+    for item in overrides or []:
+        key, value = parse_override(item)
+        _set_path(data, key, value)
+    return SLAMConfig.from_dict(data)
+
+
+def read_yaml(path: str | Path, _seen: tuple = ()) -> dict:
+    """Read a config YAML; ``inherit: other.yaml`` (relative to the file) is merged under it."""
+    path = Path(path)
+    if path.resolve() in _seen:
+        raise ConfigError("inherit", f"{path}: inheritance cycle")
+    if not path.is_file():
+        raise ConfigError("config", f"file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError("config", f"{path}: invalid YAML: {e}") from None
+    if not isinstance(data, dict):
+        raise ConfigError("config", f"{path}: top level must be a mapping")
+    parent = data.pop("inherit", None)
+    if parent is None:
+        return data
+    base = read_yaml(path.parent / parent, _seen + (path.resolve(),))
+    return merge(base, data)
+
+
+def merge(base: dict, top: dict) -> dict:
+    """Recursive dict merge; ``top`` wins."""
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def parse_override(item: str) -> tuple[str, object]:
+    """``"mapping.iters=40"`` -> ``("mapping.iters", 40)`` (value parsed as YAML)."""
+    if "=" not in item:
+        raise ConfigError(item, "override must look like key.sub=value")
+    key, raw = item.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ConfigError(item, "override has an empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key, value
+
+
+def save_config(cfg: SLAMConfig, path: str | Path) -> None:
+    from neslam.slam.outputs import atomic_write_text
+
+    atomic_write_text(path, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+
+
+# --- helpers -------------------------------------------------------------------------------------
+def _set_path(data: dict, key: str, value) -> None:
+    parts = key.split(".")
+    node = data
+    for p in parts[:-1]:
+        nxt = node.get(p)
+        if not isinstance(nxt, dict):
+            nxt = {}
+            node[p] = nxt
+        node = nxt
+    node[parts[-1]] = value
+
+
+def _build(cls, d, prefix: str):
+    if not isinstance(d, dict):
+        raise ConfigError(prefix.rstrip(".") or "config", f"expected a mapping, got {d!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in d.items():
+        name = f"{prefix}{key}"
+        if key not in names:
+            raise ConfigError(name, f"unknown field (known: {', '.join(sorted(names))})")
+        tp = hints[key]
+        if dataclasses.is_dataclass(tp):
+            kwargs[key] = _build(tp, value, name + ".")
+        else:
+            kwargs[key] = _coerce(name, tp, value)
+    return cls(**kwargs)
+
+
+def _coerce(name: str, tp, value):
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _coerce(name, args[0], value)
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(name, f"expected true/false, got {value!r}")
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+            raise ConfigError(name, f"expected an integer, got {value!r}")
+        return int(value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(name, f"expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(name, f"must be finite, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(name, f"expected a string, got {value!r}")
+        return value
+    if tp is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(name, f"expected a mapping, got {value!r}")
+        return dict(value)
+    return value
+
+
+def _check_choice(name: str, value, choices) -> None:
+    if value not in choices:
+        raise ConfigError(name, f"must be one of {list(choices)}, got {value!r}")
+
+
+def _check_range(name, value, lo, hi, lo_open: bool = False) -> None:
+    bad = value < lo or value > hi or (lo_open and value <= lo)
+    if bad or (isinstance(value, float) and not math.isfinite(value)):
+        lo_s = f"> {lo}" if lo_open else f">= {lo}"
+        raise ConfigError(name, f"must be {lo_s} and <= {hi}, got {value!r}")

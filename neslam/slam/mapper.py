@@ -1,0 +1,220 @@
+"""Mapping: optimise the feature grids (and colour decoder) on an active window of keyframes.
+
+One :meth:`Mapper.optimize` call runs NeSLAM's three stages (Sec. III-E):
+
+1. ``mid``   - mid grid only, fine depth loss (the mid SDF alone);
+2. ``fine``  - mid + fine grids, fine depth loss;
+3. ``color`` - all grids + colour decoder, ``L_D^f + L_D^c + lambda_c L_c + lambda_e L_eik``.
+
+Poses are held fixed (no bundle adjustment); the geometry decoders are frozen.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from neslam.geometry import pixel_rays
+from neslam.render import render_rays, sample_along_rays
+from neslam.render.losses import color_l1, depth_nll_loss, eikonal_loss
+from neslam.slam.keyframes import Keyframe
+
+
+@dataclass
+class RayBatch:
+    """``P`` rays with their targets: origins, dirs ``(P, 3)``, depth / std ``(P,)``,
+    colour ``(P, 3)``."""
+
+    origins: torch.Tensor
+    dirs: torch.Tensor
+    depth: torch.Tensor
+    std: torch.Tensor
+    color: torch.Tensor
+
+
+def sample_window_rays(window: list[Keyframe], n: int, generator=None) -> RayBatch:
+    """``n`` rays drawn uniformly among all valid-depth pixels of the window (with replacement).
+
+    Uniform over pixels, not over frames: a keyframe that saw more surface gets more rays.
+    """
+    counts = torch.tensor([kf.n_valid for kf in window])
+    if int(counts.sum()) == 0:
+        raise ValueError("mapping window has no pixel with valid depth")
+    cum = torch.cumsum(counts, 0)
+    g = torch.randint(int(cum[-1]), (n,), generator=generator)
+    which = torch.searchsorted(cum, g, right=True)
+    offset = g - (cum[which] - counts[which])
+    device = window[0].depth.device
+    o_all, d_all, dep, std, col = [], [], [], [], []
+    for k in torch.unique(which).tolist():
+        kf = window[k]
+        pix = kf.valid_idx[offset[which == k].to(kf.valid_idx.device)]
+        W = kf.intrinsics.width
+        uv = torch.stack([pix % W, pix // W], -1).to(kf.pose.dtype)
+        K = kf.intrinsics.matrix_tensor(device, kf.pose.dtype)
+        o, d = pixel_rays(uv[None], K, kf.pose[None])
+        o_all.append(o[0])
+        d_all.append(d[0])
+        dep.append(kf.depth.reshape(-1)[pix])
+        std.append(kf.std.reshape(-1)[pix])
+        col.append(kf.color.reshape(-1, 3)[pix])
+    return RayBatch(torch.cat(o_all), torch.cat(d_all), torch.cat(dep), torch.cat(std),
+                    torch.cat(col))
+
+
+def projective_sdf_target(t: torch.Tensor, depth: torch.Tensor, band: float,
+                          truncation: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """SDF target and mask ``(P, K)`` at ray samples ``t`` from the observed depth ``(P,)``.
+
+    In front of the surface and within ``band`` behind it, the target is the projective
+    distance ``D - t`` truncated at ``truncation`` (the decoders' range); samples further
+    behind are unobserved and masked out.
+    """
+    d = depth[:, None]
+    return torch.clamp(d - t, max=truncation), t < d + band
+
+
+def sdf_supervision(field, origins, dirs, t, depth, band: float) -> torch.Tensor:
+    """L1 of the coarse, mid and fine SDF against :func:`projective_sdf_target`.
+
+    Not in the paper, which uses rendering losses only. Its decoders here were pretrained
+    with exactly this L1 on all three levels (neslam.field.pretrain), and with rendering
+    losses alone a fresh map barely moved (measured on an 80x60 room: 227 -> 195 cm depth
+    error after 60 iterations, most seeds never leaving "opaque everywhere"), so this term
+    is what lets a few CPU iterations build a usable map, as in Co-SLAM / ESLAM.
+    """
+    trunc = field.cfg.truncation
+    target, seen = projective_sdf_target(t, depth, band, trunc)
+    x = (origins[:, None, :] + t[..., None] * dirs[:, None, :]).reshape(-1, 3)
+    q = field.query(x, "fine")
+    target, seen = target.reshape(-1), seen.reshape(-1)
+    n = seen.sum().clamp_min(1)
+    loss = 0.0
+    for key in ("sdf_coarse", "sdf_mid", "sdf"):
+        loss = loss + torch.where(seen, (q[key] - target).abs(), torch.zeros_like(target)).sum()
+    return loss / n
+
+
+def stage_of(it: int, iters: int, mid_ratio: float, fine_ratio: float) -> str:
+    """Stage of iteration ``it`` of ``iters``: ``mid`` -> ``fine`` -> ``color``."""
+    if it < int(iters * mid_ratio):
+        return "mid"
+    if it < int(iters * fine_ratio):
+        return "fine"
+    return "color"
+
+
+@dataclass
+class MappingStats:
+    iters: int = 0
+    seconds: float = 0.0
+    calls: int = 0
+    last_losses: dict = field(default_factory=dict)
+
+    @property
+    def ms_per_iter(self) -> float:
+        return 1000.0 * self.seconds / max(self.iters, 1)
+
+
+class Mapper:
+    """Optimises ``field`` on keyframe windows; ``cfg`` is the whole :class:`SLAMConfig`."""
+
+    def __init__(self, field, cfg, seed: int = 0):
+        self.field = field
+        self.cfg = cfg
+        # pixel picks are drawn on the CPU, ray samples on the field's device
+        self.gen_cpu = torch.Generator().manual_seed(seed)
+        device = field.bounds.device
+        self.gen_dev = torch.Generator(device=device).manual_seed(seed + 1)
+        self.stats = MappingStats()
+
+    def _optimizer(self) -> tuple[torch.optim.Adam, dict]:
+        f, m = self.field, self.cfg.mapping
+        # grid_parameters("fine") is mid + fine; the stages need them as separate lr groups
+        groups = {lvl: [f.grids[lvl].feat] for lvl in ("coarse", "mid", "fine", "color")}
+        groups["decoder"] = f.color_decoder_parameters() + [f.beta]
+        opt = torch.optim.Adam([{"params": v, "lr": 0.0, "name": k} for k, v in groups.items()],
+                               betas=(0.9, 0.999))
+        lrs = {
+            "mid": {"mid": m.lr_mid},
+            "fine": {"mid": m.lr_mid_joint, "fine": m.lr_fine},
+            "color": {"coarse": m.lr_coarse, "mid": m.lr_mid_joint, "fine": m.lr_fine,
+                      "color": m.lr_color, "decoder": m.lr_decoder},
+        }
+        return opt, lrs
+
+    def grow_bounds(self, points_w: torch.Tensor) -> bool:
+        """Grow the grids to cover new observations (before building an optimiser)."""
+        return self.field.ensure_bounds(points_w, self.cfg.mapping.bounds_margin)
+
+    def loss(self, rays: RayBatch, stage: str) -> tuple[torch.Tensor, dict]:
+        """Mapping loss of one ray batch at ``stage`` and its parts (floats)."""
+        r, m = self.cfg.render, self.cfg.mapping
+        n = rays.depth.shape[0]
+        sample_std = torch.clamp(rays.std, min=r.surface_std_min)
+        near = torch.full((n,), r.near, device=rays.depth.device)
+        t = sample_along_rays(near, torch.full_like(near, r.far), r.n_strat, r.n_surface,
+                              prior_depth=rays.depth, prior_std=sample_std,
+                              generator=self.gen_dev, perturb=True)
+        out = render_rays(self.field, rays.origins, rays.dirs, t, stage)
+        # A ray that stops at its first sample has S_hat^2 ~ 0, and (D_hat - D)^2 / S_hat^2
+        # then swamps every other term; the variance floor keeps the NLL a bounded weighted L2.
+        v_min = m.min_render_std ** 2
+        l_f = depth_nll_loss(out["depth"], out["var"].clamp_min(v_min), rays.depth, rays.std)
+        parts = {"depth_fine": l_f}
+        loss = l_f
+        if m.sdf_weight > 0 and m.sdf_rays > 0:
+            k = min(m.sdf_rays, n)
+            d_k = rays.depth[:k]
+            # uniform over the whole observed segment: the render samples crowd the surface
+            # and leave most of the free-space grid vertices unsupervised
+            u = torch.rand(k, m.sdf_samples, generator=self.gen_cpu).to(d_k)
+            t_free = r.near + u * (d_k[:, None] + m.sdf_band - r.near)
+            t_s = torch.cat([t_free, t[:k].detach()], dim=1)
+            l_s = sdf_supervision(self.field, rays.origins[:k], rays.dirs[:k], t_s, d_k,
+                                  m.sdf_band)
+            loss = loss + m.sdf_weight * l_s
+            parts["sdf"] = l_s
+        if stage == "color":
+            l_c = depth_nll_loss(out["depth_coarse"], out["var_coarse"].clamp_min(v_min),
+                                 rays.depth, rays.std)
+            l_rgb = color_l1(out["color"], rays.color)
+            loss = loss + l_c + m.color_weight * l_rgb
+            parts.update(depth_coarse=l_c, color=l_rgb)
+            if m.eikonal_weight > 0 and m.eikonal_points > 0:
+                k = min(m.eikonal_points, n)
+                # near-surface points: within the truncation band around the observed depth
+                band = self.field.cfg.truncation
+                u = torch.rand(k, generator=self.gen_cpu).to(rays.depth) * 2 - 1
+                x = rays.origins[:k] + rays.dirs[:k] * (rays.depth[:k] + band * u)[:, None]
+                l_e = eikonal_loss(self.field, x)
+                loss = loss + m.eikonal_weight * l_e
+                parts["eikonal"] = l_e
+        return loss, {k: float(v.detach()) for k, v in parts.items()}
+
+    def optimize(self, window: list[Keyframe], iters: int) -> dict:
+        """Run ``iters`` mapping iterations on ``window``; returns the last losses."""
+        m = self.cfg.mapping
+        opt, lrs = self._optimizer()
+        t0 = time.perf_counter()
+        parts: dict = {}
+        for it in range(iters):
+            stage = stage_of(it, iters, m.mid_ratio, m.fine_ratio)
+            for group in opt.param_groups:
+                group["lr"] = lrs[stage].get(group["name"], 0.0)
+            rays = sample_window_rays(window, m.n_pixels, self.gen_cpu)
+            loss, parts = self.loss(rays, stage)
+            opt.zero_grad(set_to_none=True)
+            if not torch.isfinite(loss):
+                # A non-finite batch would poison Adam's moments: skip it.
+                parts["skipped_nonfinite"] = parts.get("skipped_nonfinite", 0) + 1
+                continue
+            loss.backward()
+            opt.step()
+        self.stats.seconds += time.perf_counter() - t0
+        self.stats.iters += iters
+        self.stats.calls += 1
+        self.stats.last_losses = parts
+        return parts

@@ -1,0 +1,285 @@
+"""The run folder and the metrics written into it.
+
+Layout of ``OUT``::
+
+    config.yaml        the configuration actually used
+    trajectory.txt     TUM format, rewritten (atomically) as frames are tracked
+    mesh.ply           marching-cubes mesh with vertex colours, culled to seen space
+    renders/           frame_XXXXX_{color,depth,std}.png for a few frames
+    metrics.json       when ground truth exists (see :func:`compute_metrics`)
+    log.txt            tracking failures, skipped frames, timings
+
+Every file is written to a temporary name first and moved into place, so a crash never
+leaves a half-written output.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from neslam.data.trajectory import write_tum_trajectory
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def colorize(x: np.ndarray, vmin: float, vmax: float, valid: np.ndarray | None = None,
+             cmap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+    """``(H, W)`` scalar image -> ``(H, W, 3)`` uint8 BGR colour map; invalid pixels black."""
+    x = np.nan_to_num(np.asarray(x, dtype=np.float64), nan=vmin)
+    span = max(vmax - vmin, 1e-9)
+    u8 = (np.clip((x - vmin) / span, 0, 1) * 255).astype(np.uint8)
+    out = cv2.applyColorMap(u8, cmap)
+    if valid is not None:
+        out[~valid] = 0
+    return out
+
+
+def encode_png(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def _json_safe(x):
+    """Plain JSON types; non-finite floats become null (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+class RunFolder:
+    """Writer of one run's outputs (see the module docstring)."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.renders = self.root / "renders"
+        self._log_lines: list[str] = []
+
+    @property
+    def trajectory_path(self) -> Path:
+        return self.root / "trajectory.txt"
+
+    @property
+    def mesh_path(self) -> Path:
+        return self.root / "mesh.ply"
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.root / "metrics.json"
+
+    def write_config(self, cfg) -> None:
+        from neslam.slam.config import save_config
+
+        save_config(cfg, self.root / "config.yaml")
+
+    def write_trajectory(self, stamps, poses) -> None:
+        if len(stamps):
+            write_tum_trajectory(self.trajectory_path, stamps, poses)
+
+    def write_mesh(self, mesh) -> None:
+        atomic_write_bytes(self.mesh_path, mesh.export(file_type="ply"))
+
+    def write_render(self, index: int, color: np.ndarray, depth: np.ndarray, std: np.ndarray,
+                     max_depth: float) -> list[Path]:
+        """Colour ``(H, W, 3)`` RGB [0, 1], depth and std ``(H, W)`` metres -> three PNGs."""
+        stem = self.renders / f"frame_{index:05d}"
+        rgb = (np.clip(color, 0, 1) * 255 + 0.5).astype(np.uint8)[..., ::-1]
+        valid = np.isfinite(depth) & (depth > 0)
+        std_max = float(np.percentile(std[valid], 95)) if valid.any() else 1.0
+        images = {
+            "color": rgb,
+            "depth": colorize(depth, 0.0, max_depth, valid),
+            "std": colorize(std, 0.0, max(std_max, 1e-3), valid, cv2.COLORMAP_INFERNO),
+        }
+        paths = []
+        for kind, img in images.items():
+            p = Path(f"{stem}_{kind}.png")
+            atomic_write_bytes(p, encode_png(np.ascontiguousarray(img)))
+            paths.append(p)
+        return paths
+
+    def write_metrics(self, metrics: dict) -> None:
+        atomic_write_text(self.metrics_path, json.dumps(_json_safe(metrics), indent=2) + "\n")
+
+    def log(self, line: str) -> None:
+        self._log_lines.append(line)
+        atomic_write_text(self.root / "log.txt", "\n".join(self._log_lines) + "\n")
+
+
+# --- metrics -------------------------------------------------------------------------------
+def trajectory_metrics(gt_stamps, gt_poses, est_stamps, est_poses, rpe_delta: int = 30) -> dict:
+    """ATE (SE(3)-aligned), RPE over ``rpe_delta`` frames and the static-camera score."""
+    from neslam.eval.trajectory import evaluate_trajectory
+
+    res = evaluate_trajectory(gt_stamps, gt_poses, est_stamps, est_poses, align="se3",
+                              rpe_delta=rpe_delta, rpe_unit="frames")
+    out = {
+        "ate_rmse_cm": res["ate"]["rmse"] * 100.0,
+        "ate": res["ate"],
+        "static_ate_cm": res["static_ate"] * 100.0,
+        "n_matched": res["n_matched"],
+        "nothing_tracked": res["nothing_tracked"],
+    }
+    if res["rpe"] is not None:
+        out[f"rpe{rpe_delta}_trans_rmse_cm"] = res["rpe"]["trans_rmse"] * 100.0
+        out[f"rpe{rpe_delta}_rot_rmse_deg"] = res["rpe"]["rot_rmse"]
+        out["rpe"] = res["rpe"]
+    return out
+
+
+def image_metrics(renders: list[dict]) -> dict:
+    """Depth L1 (cm) and PSNR (dB) averaged over rendered frames.
+
+    Each item: ``color``, ``depth`` (rendered) and ``ref_color``, ``ref_depth`` (clean
+    depth for synthetic scenes, raw sensor depth otherwise).
+    """
+    from neslam.eval.image import depth_l1_cm, psnr
+
+    l1, ps = [], []
+    for r in renders:
+        if (r["ref_depth"] > 0).any():
+            l1.append(depth_l1_cm(r["depth"], r["ref_depth"]))
+        ps.append(psnr(np.clip(r["color"], 0, 1), r["ref_color"]))
+    out = {"n_frames": len(renders)}
+    if l1:
+        out["depth_l1_cm"] = float(np.mean(l1))
+    if ps:
+        out["psnr_db"] = float(np.mean(ps))
+    return out
+
+
+def reconstruction_metrics(gt_mesh_path, mesh, poses, intrinsics, seed: int = 0) -> dict:
+    """Acc / Comp (cm) / Comp-ratio (%, < 5 cm) of ``mesh`` against the GT mesh, completion
+    counted on the GT surface the cameras of ``poses (F, 4, 4)`` saw."""
+    from neslam.eval.reconstruction import mesh_metrics
+
+    return mesh_metrics(gt_mesh_path, mesh, n_points=100_000, threshold=0.05, seed=seed,
+                        cull_poses=poses, intrinsics=intrinsics)
+
+
+# --- end of a run ----------------------------------------------------------------------------
+def render_indices(indices: list[int], keyframe_indices: set[int], n: int) -> list[int]:
+    """Up to ``n`` frame indices spread over the run, preferring frames mapping never used."""
+    if n <= 0 or not indices:
+        return []
+    held = [i for i in indices if i not in keyframe_indices] or list(indices)
+    pos = np.linspace(0, len(held) - 1, min(n, len(held))).round().astype(int)
+    return sorted({held[p] for p in pos})
+
+
+def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
+    """Mesh, renders and metrics of a finished :class:`~neslam.slam.system.NeSLAM` run.
+
+    Each part is guarded on its own: a failed mesh or metric is recorded in metrics.json
+    (``errors``) and the others are still written, so a run always leaves a complete folder.
+    """
+    import torch
+    import trimesh
+
+    from neslam.render import render_image
+    from neslam.slam.mesh import extract_mesh
+
+    cfg, st, out = slam.cfg, slam.state, slam.out
+    t0 = time.perf_counter()
+    metrics: dict = {"dataset": str(getattr(dataset, "root", "")), "kind": cfg.dataset,
+                     "mapping_only": cfg.mapping_only, "errors": {}}
+    metrics["tracking"] = {
+        "failures": len(st.failures),
+        "failed_frames": [[i, r] for i, r in st.failures],
+        "lr": cfg.tracking_lr(),
+    }
+    metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
+                          "window": cfg.window()}
+    mesh = trimesh.Trimesh()
+    if cfg.output.mesh and slam.field is not None:
+        try:
+            mesh = extract_mesh(slam.field, st.keyframes, cfg.mesh.voxel, cfg.mesh.cull,
+                                cfg.mesh.depth_tol, cfg.mesh.chunk)
+        except Exception as e:  # noqa: BLE001 - recorded, the rest of the outputs still matter
+            metrics["errors"]["mesh"] = f"{type(e).__name__}: {e}"
+        out.write_mesh(mesh)
+        metrics["mesh"] = {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
+
+    renders, clean_ref = [], False
+    kf_idx = {kf.index for kf in st.keyframes}
+    pos_of = {idx: k for k, idx in enumerate(st.indices)}
+    for i in render_indices(st.indices, kf_idx, cfg.output.n_renders):
+        frame = dataset[i]
+        D, S = slam.depth_prior(frame)
+        r = render_image(slam.field, st.poses[pos_of[i]].float(), frame.intrinsics,
+                         cfg.render.near, cfg.render.far, chunk=cfg.output.render_chunk,
+                         prior_depth=torch.as_tensor(D).float(),
+                         prior_std=torch.clamp(torch.as_tensor(S).float(),
+                                               min=cfg.render.surface_std_min),
+                         n_strat=cfg.output.render_strat,
+                         n_surface=cfg.output.render_surface)
+        color, depth, std = (r[k].cpu().numpy() for k in ("color", "depth", "std"))
+        out.write_render(i, color, depth, std, max_depth=cfg.render.far)
+        clean_ref = frame.depth_clean is not None
+        ref = frame.depth_clean if clean_ref else frame.depth
+        renders.append({"color": color, "depth": depth, "ref_color": frame.color,
+                        "ref_depth": np.nan_to_num(ref)})
+    if renders:
+        try:
+            metrics["image"] = image_metrics(renders)
+            metrics["image"]["frames"] = render_indices(st.indices, kf_idx, cfg.output.n_renders)
+            metrics["image"]["reference_depth"] = "clean" if clean_ref else "sensor"
+        except Exception as e:  # noqa: BLE001
+            metrics["errors"]["image"] = f"{type(e).__name__}: {e}"
+
+    have_gt = np.isfinite(gt.reshape(len(gt), -1)).all(1)
+    if have_gt.sum() >= 3 and len(st.poses) >= 3:
+        try:
+            metrics["trajectory"] = trajectory_metrics(
+                dataset.timestamps(), gt, np.asarray(st.stamps), torch.stack(st.poses).numpy(),
+                rpe_delta=min(30, len(st.poses) - 1))
+        except Exception as e:  # noqa: BLE001
+            metrics["errors"]["trajectory"] = f"{type(e).__name__}: {e}"
+    gt_mesh = Path(getattr(dataset, "root", "")) / "mesh.ply"
+    if gt_mesh.is_file() and len(mesh.faces) and have_gt.any():
+        try:
+            poses = gt[have_gt][:: max(1, int(have_gt.sum()) // 50)]
+            metrics["reconstruction"] = reconstruction_metrics(
+                gt_mesh, mesh, poses, dataset.intrinsics, seed=cfg.seed)
+        except Exception as e:  # noqa: BLE001
+            metrics["errors"]["reconstruction"] = f"{type(e).__name__}: {e}"
+    metrics["timing"] = slam.timings(wall)
+    metrics["timing"]["finish_s"] = time.perf_counter() - t0
+    out.write_metrics(metrics)
+    for name, err in metrics["errors"].items():
+        out.log(f"WARNING {name}: {err}")
+    return metrics

@@ -1,0 +1,321 @@
+"""NeSLAM: tracking and mapping over an RGB-D sequence, sequential or in two threads.
+
+Sequential mode (default, deterministic for a seed): each frame is tracked, then mapped if it
+is a mapping frame. Parallel mode: the caller's thread tracks while a mapper thread optimises
+the map on queued mapping frames. The mapper owns the live field; after each mapping call it
+publishes a frozen copy under the lock, and the tracker always tracks against the latest copy,
+so neither thread ever reads tensors the other is modifying in place. The tracker never runs
+more than one mapping job ahead (as NICE-SLAM's tracker waits for its mapper).
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import queue
+import resource
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from neslam.data.frame import RGBDDataset, RGBDFrame
+from neslam.errors import DataError, NeslamError, ShapeError
+from neslam.slam.config import SLAMConfig
+from neslam.slam.keyframes import Keyframe, frame_points, is_keyframe, select_window
+from neslam.slam.mapper import Mapper
+from neslam.slam.outputs import RunFolder
+from neslam.slam.priors import DepthPrior, PixelSelector, RandomPixelSelector, prior_from_config
+from neslam.slam.tracker import Tracker, TrackTarget, constant_velocity, orthonormalize
+
+log = logging.getLogger("neslam.slam")
+
+
+def dataset_kind(dataset: RGBDDataset) -> str:
+    """Preset family of a dataset: synthetic scenes are TUM-layout folders with a GT mesh."""
+    root = Path(getattr(dataset, "root", "."))
+    if (root / "mesh.ply").is_file() or (root / "depth_clean.txt").is_file():
+        return "synthetic"
+    name = type(dataset).__name__.lower()
+    for kind in ("tum", "replica", "scannet"):
+        if kind in name:
+            return kind
+    return "replica"
+
+
+@dataclass
+class RunState:
+    stamps: list = field(default_factory=list)
+    poses: list = field(default_factory=list)  # (4, 4) float64 tensors, camera-to-world
+    indices: list = field(default_factory=list)
+    keyframes: list = field(default_factory=list)
+    failures: list = field(default_factory=list)  # (index, reason)
+    skipped_mapping: list = field(default_factory=list)
+    skipped_frames: list = field(default_factory=list)
+    last_kf: int | None = None
+    queued: int = 0  # mapping jobs submitted
+    mapped: int = 0  # mapping jobs finished
+
+
+class NeSLAM:
+    """The system. ``NeSLAM(cfg).run(dataset, out_dir)`` writes a run folder, returns metrics.
+
+    Args:
+        cfg: configuration (defaults if None); ``device`` overrides ``cfg.device``.
+        depth_prior: hook ``frame -> (D, S)`` (default: raw depth + sensor-model S).
+        pixel_selector: hook ``(frame, n) -> uv (n, 2)`` for tracking (default: uniform among
+            valid-depth pixels).
+    """
+
+    def __init__(self, cfg: SLAMConfig | None = None, device: str | None = None,
+                 depth_prior: DepthPrior | None = None,
+                 pixel_selector: PixelSelector | None = None):
+        cfg = copy.deepcopy(cfg) if cfg is not None else SLAMConfig()
+        if device is not None:
+            cfg.device = device
+        cfg.validate()
+        self.cfg = cfg
+        self.device = torch.device(cfg.device)
+        self.depth_prior = depth_prior or prior_from_config(cfg.prior)
+        self.pixel_selector = pixel_selector or RandomPixelSelector(cfg.seed, cfg.tracking.edge)
+        self.field = None
+        self.out: RunFolder | None = None
+
+    # --- set-up ------------------------------------------------------------------------------
+    def _make_field(self, points_w: torch.Tensor, pose: torch.Tensor):
+        from neslam.field import FieldConfig, NeuralField
+
+        try:
+            fcfg = FieldConfig.from_dict({"seed": self.cfg.seed, **self.cfg.field})
+        except NeslamError as e:
+            raise type(e)(f"field.{getattr(e, 'field', '?')}", str(e)) from None
+        if points_w.shape[0] == 0:
+            # no depth in the first frame: a room-sized box in front of the camera
+            ahead = pose[:3, 3] + 2.0 * pose[:3, 2]
+            points_w = torch.stack([ahead - 2.5, ahead + 2.5])
+        field_ = NeuralField.from_points(points_w.float().cpu(), fcfg,
+                                         margin=self.cfg.mapping.bounds_margin, pretrained=False)
+        try:
+            field_.load_pretrained_decoders(self.cfg.decoder_weights or None)
+        except DataError as e:
+            # Untrained frozen decoders would map nothing: learn them online instead.
+            self._note(f"WARNING {e}; geometry decoders are trained online instead")
+            for p in field_.geometry_decoder_parameters():
+                p.requires_grad_(True)
+        return field_.to(self.device)
+
+    def _note(self, line: str) -> None:
+        log.info(line)
+        if self.out is not None:
+            self.out.log(line)
+
+    def _prepare(self, frame: RGBDFrame, pose: torch.Tensor) -> Keyframe:
+        D, S = self.depth_prior(frame)
+        D = torch.as_tensor(D, dtype=torch.float32)
+        S = torch.as_tensor(S, dtype=torch.float32)
+        if D.shape != (frame.height, frame.width) or S.shape != D.shape:
+            raise ShapeError(f"depth prior of frame {frame.index}: D {tuple(D.shape)}, S "
+                             f"{tuple(S.shape)}, expected {(frame.height, frame.width)}")
+        ok = torch.isfinite(D) & (D > 0) & torch.isfinite(S) & (S > 0)
+        D = torch.where(ok, D, torch.zeros_like(D))
+        S = torch.where(ok, S, torch.zeros_like(S))
+        color = torch.from_numpy(np.ascontiguousarray(frame.color, dtype=np.float32))
+        return Keyframe(frame.index, float(frame.timestamp), color.to(self.device),
+                        D.to(self.device), S.to(self.device), pose.to(self.device).float(),
+                        frame.intrinsics)
+
+    # --- the two jobs ------------------------------------------------------------------------
+    def _map(self, kf: Keyframe, first: bool) -> None:
+        m = self.cfg.mapping
+        pts = frame_points(kf, 4096, self._gen_kf)
+        self.mapper.grow_bounds(pts)
+        with self._lock:
+            kfs = list(self.state.keyframes)
+        window = select_window(kfs, kf, self.cfg.window(), self._gen_kf)
+        self.mapper.optimize(window, m.first_iters if first else m.iters)
+        if self.cfg.mode == "parallel":
+            snap = copy.deepcopy(self.field)
+            with self._lock:
+                self._track_field = snap
+                self.state.mapped += 1
+                self._cond.notify_all()
+        else:
+            self.state.mapped += 1
+
+    def _track(self, frame: RGBDFrame, kf: Keyframe, guess: torch.Tensor) -> torch.Tensor:
+        fld = self._track_field if self.cfg.mode == "parallel" else self.field
+        target = TrackTarget(kf.color, kf.depth, kf.std,
+                             frame.intrinsics.matrix_tensor(self.device))
+        res = self.tracker.track(fld, target, guess.float(),
+                                 lambda n: self.pixel_selector(frame, n))
+        if not res.ok:
+            self.state.failures.append((frame.index, res.reason))
+            self._note(f"frame {frame.index}: tracking failed ({res.reason}, loss "
+                       f"{res.loss_init:.4g} -> {res.loss_final:.4g}); motion model used")
+        return orthonormalize(res.pose.double())
+
+    # --- the run -----------------------------------------------------------------------------
+    def run(self, dataset: RGBDDataset, out_dir: str | Path) -> dict:
+        cfg = self.cfg
+        if len(dataset) == 0:
+            raise DataError("dataset has no frames", getattr(dataset, "root", None))
+        if cfg.dataset == "auto":
+            cfg = self.cfg = replace(cfg, dataset=dataset_kind(dataset))
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        gt = dataset.gt_poses()
+        if cfg.mapping_only and not np.isfinite(gt.reshape(len(gt), -1)).all(1).any():
+            raise DataError("mapping-only mode needs ground-truth poses; this dataset has none",
+                            getattr(dataset, "root", None))
+        torch.manual_seed(cfg.seed)
+        self.out = RunFolder(out_dir)
+        self.out.write_config(cfg)
+        self.state = RunState()
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._gen_kf = torch.Generator().manual_seed(cfg.seed + 3)
+        self.tracker = Tracker(cfg, cfg.tracking_lr(), cfg.seed, self.device)
+        t_start = time.perf_counter()
+        self._frames(dataset, gt)
+        wall = time.perf_counter() - t_start
+        self._write_trajectory()
+        summary = self._finish(dataset, gt, wall)
+        return summary
+
+    def _frames(self, dataset: RGBDDataset, gt: np.ndarray) -> None:
+        cfg, st = self.cfg, self.state
+        jobs: queue.Queue = queue.Queue()
+        worker_error: list = []
+        worker = None
+        bar = tqdm(range(len(dataset)), desc="neslam run", unit="frame", dynamic_ncols=True)
+        try:
+            for i in bar:
+                frame = dataset[i]
+                pose = self._frame_pose(frame, gt, i)
+                if pose is None:
+                    continue
+                kf = self._prepare(frame, pose)
+                if not st.poses and self.field is None:
+                    self.field = self._make_field(frame_points(kf, 4096, self._gen_kf), kf.pose)
+                    self.mapper = Mapper(self.field, cfg, cfg.seed)
+                    self._track_field = copy.deepcopy(self.field) if cfg.mode == "parallel" \
+                        else self.field
+                elif st.poses and not cfg.mapping_only:
+                    guess = constant_velocity(st.poses[-1], st.poses[-2] if len(st.poses) > 1
+                                              else None)
+                    if st.mapped == 0:
+                        pose = guess  # nothing mapped yet: nothing to track against
+                    else:
+                        pose = self._track(frame, kf, guess)
+                    kf.pose = pose.to(self.device).float()
+                st.stamps.append(float(frame.timestamp))
+                st.poses.append(pose.double().cpu())
+                st.indices.append(i)
+                self._schedule(kf, jobs)
+                if cfg.mode == "parallel" and worker is None:
+                    worker = threading.Thread(target=self._worker, args=(jobs, worker_error),
+                                              name="neslam-mapper", daemon=True)
+                    worker.start()
+                if worker_error:
+                    raise worker_error[0]
+                if len(st.poses) % 10 == 0:
+                    self._write_trajectory()
+                bar.set_postfix(kf=len(st.keyframes), fail=len(st.failures))
+        finally:
+            if worker is not None:
+                jobs.put(None)
+                worker.join()
+            bar.close()
+        if worker_error:
+            raise worker_error[0]
+
+    def _frame_pose(self, frame: RGBDFrame, gt: np.ndarray, i: int) -> torch.Tensor | None:
+        if self.cfg.mapping_only:
+            if frame.pose is None or not np.isfinite(frame.pose).all():
+                self.state.skipped_frames.append(i)
+                self._note(f"frame {i}: no ground-truth pose, skipped (mapping-only)")
+                return None
+            return torch.from_numpy(np.asarray(frame.pose, dtype=np.float64))
+        if not self.state.poses:
+            # the first pose anchors the map; GT when known, so trajectories share a frame
+            p = frame.pose if frame.pose is not None and np.isfinite(frame.pose).all() else None
+            return torch.from_numpy(np.asarray(p, dtype=np.float64)) if p is not None \
+                else torch.eye(4, dtype=torch.float64)
+        return self.state.poses[-1]  # placeholder; replaced by tracking
+
+    def _schedule(self, kf: Keyframe, jobs: queue.Queue) -> None:
+        cfg, st = self.cfg, self.state
+        H, W = kf.depth.shape
+        min_valid = max(int(cfg.mapping.min_valid_ratio * H * W), 1)
+        if kf.n_valid < min_valid:
+            st.skipped_mapping.append(kf.index)
+            self._note(f"frame {kf.index}: {kf.n_valid} valid depth pixels (< {min_valid}); "
+                       f"not mapped, not a keyframe")
+            return
+        first = st.last_kf is None
+        if is_keyframe(kf.index, st.last_kf, cfg.mapping.keyframe_every, kf.n_valid, min_valid):
+            with self._lock:
+                st.keyframes.append(kf)
+            st.last_kf = kf.index
+        if not (first or kf.index % cfg.mapping.every == 0):
+            return
+        st.queued += 1
+        if cfg.mode == "sequential" or first:
+            self._map(kf, first)
+            return
+        with self._cond:
+            # at most one mapping job in flight: tracking stays within `every` frames of the map
+            jobs.put(kf)
+            while st.mapped < st.queued - 1:
+                self._cond.wait(timeout=1.0)
+
+    def _worker(self, jobs: queue.Queue, errors: list) -> None:
+        while True:
+            kf = jobs.get()
+            if kf is None:
+                return
+            try:
+                self._map(kf, first=False)
+            except BaseException as e:  # re-raised in the tracking thread
+                errors.append(e)
+                with self._cond:
+                    self.state.mapped += 10**9
+                    self._cond.notify_all()
+                return
+
+    # --- outputs -----------------------------------------------------------------------------
+    def _write_trajectory(self) -> None:
+        st = self.state
+        if st.poses:
+            self.out.write_trajectory(np.asarray(st.stamps), torch.stack(st.poses).numpy())
+
+    def _finish(self, dataset: RGBDDataset, gt: np.ndarray, wall: float) -> dict:
+        from neslam.slam.outputs import finish_run
+
+        return finish_run(self, dataset, gt, wall)
+
+    def timings(self, wall: float) -> dict:
+        st = self.state
+        n = max(len(st.poses), 1)
+        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        out = {
+            "frames": len(st.poses),
+            "wall_s": wall,
+            "s_per_frame": wall / n,
+            "tracking_ms_per_iter": self.tracker.ms_per_iter,
+            "tracking_s_per_frame": self.tracker.total_seconds / n,
+            "mapping_ms_per_iter": self.mapper.stats.ms_per_iter if st.poses else math.nan,
+            "mapping_s_per_frame": self.mapper.stats.seconds / n if st.poses else math.nan,
+            "mapping_calls": self.mapper.stats.calls if st.poses else 0,
+            "peak_rss_mb": peak_mb,
+            "threads": torch.get_num_threads(),
+            "mode": self.cfg.mode,
+        }
+        if self.device.type == "cuda":
+            out["peak_cuda_mb"] = torch.cuda.max_memory_allocated(self.device) / 2**20
+        return out

@@ -1,0 +1,119 @@
+"""Mapping and tracking on a tiny synthetic room (80x60)."""
+
+import math
+
+import pytest
+import torch
+
+from neslam.data import open_dataset
+from neslam.geometry import pose_inverse, se3_log
+from neslam.render import render_image
+from neslam.slam import NeSLAM
+from neslam.slam.keyframes import frame_points
+from neslam.slam.mapper import Mapper, sample_window_rays, stage_of
+from neslam.slam.tracker import Tracker, TrackTarget, constant_velocity, perturb_pose
+
+
+def depth_error_cm(field, kf, frame):
+    r = render_image(field, kf.pose, frame.intrinsics, 0.1, 6.0, prior_depth=kf.depth,
+                     prior_std=kf.std.clamp(min=0.03), n_strat=8, n_surface=8)
+    ref = torch.from_numpy(frame.depth_clean)
+    valid = ref > 0
+    # median: a few rays through not-yet-fitted grid cells stop early and dominate the mean
+    return float((r["depth"][valid] - ref[valid]).abs().median() * 100)
+
+
+@pytest.fixture(scope="module")
+def fitted(tiny_room, fast_cfg):
+    """A map fitted (GT pose) to frame 0, its depth error before and after."""
+    cfg = fast_cfg("mapping.n_pixels=512")
+    torch.set_num_threads(1)
+    ds = open_dataset(tiny_room)
+    slam = NeSLAM(cfg)
+    slam.out = None
+    slam._gen_kf = torch.Generator().manual_seed(0)
+    frame = ds[0]
+    kf = slam._prepare(frame, torch.from_numpy(frame.pose))
+    field = slam._make_field(frame_points(kf, 2048, slam._gen_kf), kf.pose)
+    before = depth_error_cm(field, kf, frame)
+    Mapper(field, cfg, 0).optimize([kf], 60)
+    after = depth_error_cm(field, kf, frame)
+    return {"cfg": cfg, "ds": ds, "field": field, "kf": kf, "frame": frame, "before": before,
+            "after": after}
+
+
+def test_stage_schedule():
+    stages = [stage_of(i, 10, 0.4, 0.6) for i in range(10)]
+    assert stages == ["mid"] * 4 + ["fine"] * 2 + ["color"] * 4
+
+
+def test_window_rays_follow_pixels(fitted):
+    kf = fitted["kf"]
+    rays = sample_window_rays([kf], 64, torch.Generator().manual_seed(0))
+    # every ray's target point (origin + depth * dir) back-projects into the frame at its depth
+    pts = rays.origins + rays.depth[:, None] * rays.dirs
+    cam = (pose_inverse(kf.pose) @ torch.cat([pts, torch.ones(64, 1)], 1).T).T
+    torch.testing.assert_close(cam[:, 2], rays.depth, atol=1e-4, rtol=1e-4)
+    assert (rays.depth > 0).all() and (rays.std > 0).all()
+
+
+def test_mapping_reduces_depth_error(fitted):
+    assert fitted["after"] < 0.5 * fitted["before"], (fitted["before"], fitted["after"])
+
+
+def pose_error(T_a, T_b):
+    xi = se3_log((pose_inverse(T_a) @ T_b)[None].double())[0]
+    return float(xi[:3].norm()), math.degrees(float(xi[3:].norm()))
+
+
+def test_tracking_recovers_small_perturbation(fitted):
+    cfg, kf = fitted["cfg"], fitted["kf"]
+    cfg.tracking.iters, cfg.tracking.n_pixels = 30, 256
+    tracker = Tracker(cfg, lr=1e-3, seed=0)
+    gt = kf.pose
+    start = perturb_pose(gt, [0.02, -0.015, 0.01, 0.01, -0.015, 0.01])
+    target = TrackTarget(kf.color, kf.depth, kf.std, kf.intrinsics.matrix_tensor())
+    gen = torch.Generator().manual_seed(0)
+    valid = torch.nonzero(kf.depth > 0)
+
+    def select(n):
+        pick = valid[torch.randint(len(valid), (n,), generator=gen)]
+        return pick[:, [1, 0]].float()
+
+    res = tracker.track(fitted["field"], target, start, select)
+    t0, r0 = pose_error(gt, start)
+    t1, r1 = pose_error(gt, res.pose)
+    assert res.ok, res.reason
+    assert t1 < 0.6 * t0 and r1 < 0.6 * r0, (t0, t1, r0, r1)
+
+
+def test_nan_loss_falls_back_to_motion_model(fitted, monkeypatch):
+    cfg, kf = fitted["cfg"], fitted["kf"]
+    tracker = Tracker(cfg, lr=3e-3, seed=0)
+    guess = perturb_pose(kf.pose, [0.01, 0, 0, 0, 0, 0])
+    monkeypatch.setattr(Tracker, "loss", lambda self, *a: torch.tensor(float("nan"),
+                                                                      requires_grad=True))
+    target = TrackTarget(kf.color, kf.depth, kf.std, kf.intrinsics.matrix_tensor())
+    res = tracker.track(fitted["field"], target, guess, lambda n: torch.zeros(n, 2))
+    assert not res.ok and res.reason == "nan"
+    assert torch.equal(res.pose, guess) and torch.isfinite(res.pose).all()
+
+
+def test_jump_is_rejected(fitted):
+    cfg, kf = fitted["cfg"], fitted["kf"]
+    cfg.tracking.max_translation = 1e-9  # any movement at all counts as a jump
+    tracker = Tracker(cfg, lr=5e-2, seed=0)
+    target = TrackTarget(kf.color, kf.depth, kf.std, kf.intrinsics.matrix_tensor())
+    valid = torch.nonzero(kf.depth > 0)[:, [1, 0]].float()
+    guess = perturb_pose(kf.pose, [0.05, 0, 0, 0, 0, 0])
+    res = tracker.track(fitted["field"], target, guess, lambda n: valid[:n])
+    cfg.tracking.max_translation = 0.15
+    assert res.reason == "jump" and torch.equal(res.pose, guess)
+
+
+def test_constant_velocity_repeats_motion():
+    a = torch.eye(4, dtype=torch.float64)
+    b = perturb_pose(a, [0.1, 0.0, 0.0, 0.0, 0.05, 0.0])
+    c = constant_velocity(b, a)
+    torch.testing.assert_close(c, perturb_pose(b, [0.1, 0.0, 0.0, 0.0, 0.05, 0.0]))
+    assert torch.equal(constant_velocity(b, None), b)

@@ -1,0 +1,55 @@
+import numpy as np
+import torch
+
+from neslam.data.frame import RGBDFrame
+from neslam.geometry import Intrinsics
+from neslam.slam.config import PriorConfig
+from neslam.slam.priors import (
+    ConstantDepthPrior,
+    RandomPixelSelector,
+    prior_from_config,
+    sample_pixels,
+    sensor_depth_std,
+)
+
+INTR = Intrinsics(40.0, 40.0, 19.5, 14.5, 40, 30)
+
+
+def frame(depth):
+    return RGBDFrame(np.zeros((30, 40, 3), np.float32), depth.astype(np.float32), INTR)
+
+
+def test_sensor_std_formula_and_missing():
+    z = np.array([[0.0, 0.4, 1.0, 3.0]], np.float32)
+    s = sensor_depth_std(torch.from_numpy(z), floor=0.0).numpy()
+    ref = 0.0012 + 0.0019 * (z - 0.4) ** 2
+    np.testing.assert_allclose(s[0, 1:], ref[0, 1:], rtol=1e-6)
+    assert s[0, 0] == 0.0
+    assert sensor_depth_std(torch.from_numpy(z), floor=0.01).numpy()[0, 1] == np.float32(0.01)
+
+
+def test_priors_clean_bad_depth():
+    d = np.full((30, 40), 2.0, np.float32)
+    d[0, 0], d[0, 1], d[0, 2] = np.nan, -1.0, np.inf
+    D, S = prior_from_config(PriorConfig())(frame(d))
+    assert D.shape == (30, 40) and torch.isfinite(D).all() and torch.isfinite(S).all()
+    assert (D[0, :3] == 0).all() and (S[0, :3] == 0).all() and (S[1:] > 0).all()
+    D, S = ConstantDepthPrior(0.05)(frame(d))
+    assert torch.allclose(S[1:], torch.tensor(0.05))
+
+
+def test_sample_pixels_only_valid_and_fallback():
+    valid = torch.zeros(30, 40, dtype=torch.bool)
+    valid[10, 20] = valid[5, 7] = True
+    uv = sample_pixels(valid, 50, torch.Generator().manual_seed(0))
+    assert uv.shape == (50, 2)
+    assert set(map(tuple, uv.long().tolist())) <= {(20, 10), (7, 5)}
+    none = sample_pixels(torch.zeros(30, 40, dtype=torch.bool), 200, edge=4)
+    assert none[:, 0].min() >= 4 and none[:, 0].max() <= 35 and none[:, 1].max() <= 25
+
+
+def test_selector_is_seeded():
+    f = frame(np.full((30, 40), 1.0))
+    a = RandomPixelSelector(3)(f, 20)
+    b = RandomPixelSelector(3)(f, 20)
+    assert torch.equal(a, b) and not torch.equal(a, RandomPixelSelector(4)(f, 20))

@@ -1,0 +1,128 @@
+"""End-to-end runs on the tiny synthetic room: outputs, determinism, parallel mode, bad input."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from neslam.cli import main as cli_main
+from neslam.data import open_dataset, read_tum_trajectory
+from neslam.data.frame import RGBDDataset, RGBDFrame
+from neslam.errors import DataError
+from neslam.slam import NeSLAM
+
+
+class Edited(RGBDDataset):
+    """A dataset with some frames' depth blanked and/or its GT removed."""
+
+    def __init__(self, base, blank=(), no_gt=False):
+        self.base, self.blank, self.no_gt = base, set(blank), no_gt
+        self.root = base.root
+
+    def __len__(self):
+        return len(self.base)
+
+    def __getitem__(self, i):
+        f = self.base[i]
+        depth = np.zeros_like(f.depth) if i in self.blank else f.depth
+        return RGBDFrame(f.color, depth, f.intrinsics, None if self.no_gt else f.pose,
+                         f.timestamp, f.index, f.depth_clean)
+
+    @property
+    def intrinsics(self):
+        return self.base.intrinsics
+
+    def timestamps(self):
+        return self.base.timestamps()
+
+    def gt_poses(self):
+        gt = self.base.gt_poses()
+        return np.full_like(gt, np.nan) if self.no_gt else gt
+
+
+@pytest.fixture(scope="module")
+def seq_run(tiny_room, fast_cfg, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "seq"
+    ds = open_dataset(tiny_room, max_frames=6)
+    metrics = NeSLAM(fast_cfg()).run(ds, out)
+    return out, metrics, ds
+
+
+def test_run_folder_has_all_outputs(seq_run):
+    out, metrics, ds = seq_run
+    cfg = yaml.safe_load((out / "config.yaml").read_text())
+    assert cfg["dataset"] == "synthetic" and cfg["mapping"]["iters"] == 3
+    stamps, poses = read_tum_trajectory(out / "trajectory.txt")
+    assert len(poses) == len(ds) and np.isfinite(poses).all()
+    np.testing.assert_allclose(stamps, ds.timestamps(), atol=1e-6)
+    assert (out / "mesh.ply").is_file()
+    pngs = sorted(p.name for p in (out / "renders").glob("*.png"))
+    assert len(pngs) == 3 and {p.split("_")[-1] for p in pngs} == {"color.png", "depth.png",
+                                                                    "std.png"}
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk["errors"] == {}
+    for key in ("ate_rmse_cm", "static_ate_cm"):
+        assert np.isfinite(on_disk["trajectory"][key])
+    assert on_disk["image"]["reference_depth"] == "clean"
+    assert np.isfinite(on_disk["image"]["depth_l1_cm"]) and np.isfinite(on_disk["image"]["psnr_db"])
+    t = on_disk["timing"]
+    assert t["frames"] == len(ds) and t["tracking_ms_per_iter"] > 0 and t["mapping_ms_per_iter"] > 0
+    ate = on_disk["trajectory"]["ate_rmse_cm"]
+    assert metrics["trajectory"]["ate_rmse_cm"] == pytest.approx(ate)
+    # first pose anchors the map at GT; tracking starts from there
+    np.testing.assert_allclose(poses[0], ds.gt_poses()[0], atol=1e-6)
+
+
+def test_sequential_is_deterministic(tiny_room, fast_cfg, tmp_path):
+    ds = open_dataset(tiny_room, max_frames=4)
+    lean = ("output.n_renders=0", "output.mesh=false")
+    runs = {}
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        NeSLAM(fast_cfg(f"seed={seed}", *lean)).run(ds, tmp_path / name)
+        runs[name] = read_tum_trajectory(tmp_path / name / "trajectory.txt")[1]
+    np.testing.assert_array_equal(runs["a"], runs["b"])
+    assert not np.array_equal(runs["a"], runs["c"])  # the seed really drives the sampling
+
+
+def test_parallel_mode_runs(tiny_room, fast_cfg, tmp_path):
+    ds = open_dataset(tiny_room, max_frames=6)
+    m = NeSLAM(fast_cfg("mode=parallel", "output.n_renders=0", "output.mesh=false")).run(
+        ds, tmp_path / "par")
+    _, poses = read_tum_trajectory(tmp_path / "par" / "trajectory.txt")
+    assert len(poses) == 6 and np.isfinite(poses).all()
+    assert m["timing"]["mode"] == "parallel" and m["timing"]["mapping_calls"] == 3
+
+
+def test_empty_depth_frame_is_skipped_and_logged(tiny_room, fast_cfg, tmp_path):
+    ds = Edited(open_dataset(tiny_room, max_frames=5), blank={2})
+    m = NeSLAM(fast_cfg("output.n_renders=0", "output.mesh=false")).run(ds, tmp_path / "r")
+    assert m["mapping"]["skipped_frames"] == [2]
+    assert "frame 2" in (tmp_path / "r" / "log.txt").read_text()
+    _, poses = read_tum_trajectory(tmp_path / "r" / "trajectory.txt")
+    assert len(poses) == 5 and np.isfinite(poses).all()
+
+
+def test_mapping_only_uses_gt_and_needs_it(tiny_room, fast_cfg, tmp_path):
+    ds = open_dataset(tiny_room, max_frames=4)
+    m = NeSLAM(fast_cfg("mapping_only=true", "output.n_renders=0")).run(ds, tmp_path / "m")
+    _, poses = read_tum_trajectory(tmp_path / "m" / "trajectory.txt")
+    np.testing.assert_allclose(poses, ds.gt_poses(), atol=1e-6)
+    assert m["trajectory"]["ate_rmse_cm"] < 1e-3
+    with pytest.raises(DataError, match="ground-truth"):
+        NeSLAM(fast_cfg("mapping_only=true")).run(Edited(ds, no_gt=True), tmp_path / "x")
+    assert not (tmp_path / "x").exists()  # refused before anything was written
+
+
+def test_cli_run_and_bad_override(tiny_room, fast_overrides, tmp_path, capsys):
+    sets = [a for item in fast_overrides + ["output.n_renders=0"] for a in ("--set", item)]
+    rc = cli_main(["run", str(tiny_room), "--out", str(tmp_path / "cli"), "--max-frames", "3",
+                   "--seed", "2", *sets])
+    assert rc == 0
+    assert yaml.safe_load((tmp_path / "cli" / "config.yaml").read_text())["seed"] == 2
+    assert "ate_rmse_cm" in capsys.readouterr().out
+    rc = cli_main(["run", str(tiny_room), "--out", str(tmp_path / "bad"), "--set",
+                   "mapping.iters=-3"])
+    assert rc == 2
+    assert "mapping.iters" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
