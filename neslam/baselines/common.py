@@ -6,9 +6,6 @@ answers into a :class:`TrackResult` and writes it atomically.
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +17,9 @@ from tqdm import tqdm
 from neslam.data.frame import RGBDDataset, RGBDFrame
 from neslam.data.trajectory import write_tum_trajectory
 from neslam.errors import DataError
+from neslam.geometry import orthonormalize as _orthonormalize
 from neslam.geometry import pose_inverse, se3_exp, se3_log, so3_log
+from neslam.io_utils import write_json_atomic  # noqa: F401  (re-exported for cli/report)
 
 
 @dataclass
@@ -71,18 +70,12 @@ def relative_motion(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
 
 
 def orthonormalize(T: np.ndarray) -> np.ndarray:
-    """Nearest rigid transform (SVD projection of the rotation) of a ``(4, 4)`` matrix.
+    """Nearest rigid transform of a ``(4, 4)`` float64 matrix (see geometry.orthonormalize).
 
     OpenCV returns float32-accurate rotations; chained over hundreds of frames they drift
     out of SO(3) far enough for the trajectory writer to refuse them.
     """
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        R = U @ np.diag([1.0, 1.0, -1.0]) @ Vt
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = R, T[:3, 3]
-    return out
+    return _orthonormalize(torch.as_tensor(np.asarray(T, dtype=np.float64))).numpy()
 
 
 class MotionModel:
@@ -155,28 +148,6 @@ def run_tracker(tracker, dataset: RGBDDataset, name: str, progress: bool = True)
     )
 
 
-def write_json_atomic(path: str | Path, data) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, default=_json_default)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
 def save_result(result: TrackResult, out_dir: str | Path) -> Path:

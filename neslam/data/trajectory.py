@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +9,7 @@ import torch
 
 from neslam.errors import DataError
 from neslam.geometry.pose import is_valid_pose, matrix_to_tum, tum_to_matrix
+from neslam.io_utils import atomic_write_text
 
 
 def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -65,15 +64,7 @@ def write_tum_trajectory(path: str | Path, timestamps, poses) -> None:
         raise DataError(f"pose {bad} (t={timestamps[bad]:.6f}) is not a finite rigid transform",
                         path)
     tum = matrix_to_tum(torch.from_numpy(poses)).numpy()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write("# timestamp tx ty tz qx qy qz qw\n")
-            for t, row in zip(timestamps, tum):
-                f.write(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in row) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    lines = ["# timestamp tx ty tz qx qy qz qw\n"]
+    for t, row in zip(timestamps, tum):
+        lines.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in row) + "\n")
+    atomic_write_text(path, "".join(lines))

@@ -7,16 +7,14 @@ renamed into place) so a crash never leaves a half-written result.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 from neslam.data.trajectory import read_tum_trajectory
 from neslam.errors import ConfigError, DataError
 from neslam.eval.reconstruction import load_mesh, mesh_metrics
 from neslam.eval.trajectory import ALIGNMENTS, STAT_KEYS, evaluate_trajectory
+from neslam.io_utils import write_json_atomic
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,22 +37,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="completion-ratio distance threshold (m)")
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--json", type=Path, default=None, help="write the results here")
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write ``data`` as JSON via a temp file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, allow_nan=True)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _row(name: str, value: float, unit: str) -> str:

@@ -152,6 +152,20 @@ def look_at(eye, target, roll: float = 0.0, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return T
 
 
+def orthonormalize(T: torch.Tensor) -> torch.Tensor:
+    """Nearest rigid transforms ``(..., 4, 4)``: rotation projected onto SO(3) by SVD.
+
+    Poses chained in float32 (motion models, OpenCV results) drift out of SO(3); projecting
+    each stored pose keeps that error at rounding level.
+    """
+    _check_mat(T)
+    U, _, Vh = torch.linalg.svd(T[..., :3, :3].double())
+    # flip the last singular direction where needed so det(R) = +1, not a reflection
+    d = torch.sign(torch.det(U @ Vh))
+    U = torch.cat([U[..., :, :2], U[..., :, 2:] * d[..., None, None]], dim=-1)
+    return make_pose((U @ Vh).to(T.dtype), T[..., :3, 3])
+
+
 def is_valid_pose(T: torch.Tensor, atol: float = 1e-3) -> torch.Tensor:
     """Per-pose check ``(...,)``: finite, orthonormal rotation with det +1, last row [0 0 0 1]."""
     _check_mat(T)

@@ -18,27 +18,16 @@ from dataclasses import dataclass
 
 import torch
 
-from neslam.geometry import PoseParameter, pixel_rays, pose_inverse, se3_exp, se3_log
+from neslam.geometry import (
+    PoseParameter,
+    orthonormalize,
+    pixel_rays,
+    pose_inverse,
+    se3_exp,
+    se3_log,
+)
 from neslam.render import render_rays, sample_along_rays
 from neslam.render.losses import color_l1, uncertainty_depth_loss
-
-
-def orthonormalize(T: torch.Tensor) -> torch.Tensor:
-    """Nearest rigid transform ``(4, 4)`` (rotation projected onto SO(3) by SVD).
-
-    Chaining float32 poses through the motion model doubles the rotation's orthogonality
-    error each frame; projecting every stored pose keeps it at rounding level.
-    """
-    U, _, Vh = torch.linalg.svd(T[:3, :3].double())
-    R = U @ Vh
-    if torch.det(R) < 0:
-        U = U.clone()
-        U[:, -1] = -U[:, -1]
-        R = U @ Vh
-    out = T.double().clone()
-    out[:3, :3] = R
-    out[3] = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=out.dtype)
-    return out.to(T.dtype)
 
 
 def constant_velocity(T_prev: torch.Tensor, T_prev2: torch.Tensor | None) -> torch.Tensor:

@@ -111,3 +111,16 @@ def test_make_pose_shapes():
     R = so3_exp(torch.randn(2, 3))
     T = make_pose(R, torch.randn(2, 3))
     assert T.shape == (2, 4, 4) and is_valid_pose(T).all()
+
+
+def test_orthonormalize_projects_onto_se3():
+    from neslam.geometry import orthonormalize
+
+    T = random_poses(4)
+    noisy = T.clone()
+    noisy[:, :3, :3] += 1e-3 * torch.randn(4, 3, 3, dtype=torch.float64)
+    assert not is_valid_pose(noisy, atol=1e-5).any()
+    fixed = orthonormalize(noisy)
+    assert is_valid_pose(fixed, atol=1e-9).all()
+    assert torch.allclose(fixed, T, atol=5e-3)
+    assert torch.allclose(orthonormalize(T), T, atol=1e-10)  # a rigid pose is a fixed point
