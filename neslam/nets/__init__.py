@@ -1,4 +1,5 @@
-"""Learned components shipped with neslam: the depth completion network (and keypoint net).
+"""Learned components shipped with neslam: the depth completion network and the keypoint
+network with its NeRF-based refiner.
 
 Names resolve lazily (PEP 562), so ``import neslam.nets`` stays cheap and each network's
 module is imported only when one of its names is used.
@@ -16,6 +17,16 @@ _EXPORTS: dict[str, str] = {
     "NLSPN": "neslam.nets.nlspn",
     "ACSPF": "neslam.nets.acspf",
     "LearnedDepthPrior": "neslam.nets.depth_prior",
+    "KeypointNet": "neslam.nets.keypoint_net",
+    "KeypointNetConfig": "neslam.nets.keypoint_net",
+    "keypoint_pixel_selector": "neslam.nets.keypoint_net",
+    "KeypointRefiner": "neslam.nets.keypoint_refiner",
+    "field_render_fn": "neslam.nets.keypoint_refiner",
+    "textured_plane_renderer": "neslam.nets.keypoint_refiner",
+    "keypoint_icp_loss": "neslam.nets.keypoint_matching",
+    "mutual_nn_match": "neslam.nets.keypoint_matching",
+    "homographic_adaptation": "neslam.nets.homographies",
+    "sample_homography": "neslam.nets.homographies",
 }
 
 __all__ = sorted(_EXPORTS)

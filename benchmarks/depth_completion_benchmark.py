@@ -1,0 +1,192 @@
+"""Depth completion network vs raw sensor depth and classical hole fillers, held-out rooms.
+
+For every held-out synthetic room (seeds no training or validation scene uses) and noise
+preset, renders clean 320x240 views, corrupts them with the synthetic sensor model and
+reports, against the clean depth:
+
+* pixels where the input was valid: MAE / RMSE of D vs the raw noisy input;
+* pixels where the input was missing: D vs cv2.inpaint (Telea and Navier-Stokes, on the
+  16-bit depth) and nearest-valid-pixel fill;
+* calibration of S: fraction of pixels with |D - D_gt| < S and < 2 S (68 % / 95 % ideal);
+* inference ms per frame (median, this machine, ``--threads``).
+
+    python benchmarks/depth_completion_benchmark.py [--scenes 3 --views 8 --weights W]
+
+Prints a table and writes ``runs/depth_benchmark/depth_completion.json`` (atomically).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from scipy import ndimage
+from tqdm import tqdm
+
+from neslam.data.synth import NOISE_PRESETS, add_depth_noise
+from neslam.nets import LearnedDepthPrior
+from neslam.nets.depth_completion import DepthCompletionNet
+from neslam.nets.depth_data import render_scene
+
+BENCH_SEED0 = 950  # training uses 100.., validation 900..
+
+
+def nearest_fill(depth: np.ndarray) -> np.ndarray:
+    """Every missing pixel takes the value of the nearest valid pixel."""
+    valid = depth > 0
+    if not valid.any():
+        return depth.copy()
+    _, (iy, ix) = ndimage.distance_transform_edt(~valid, return_indices=True)
+    return depth[iy, ix]
+
+
+def inpaint_fill(depth: np.ndarray, method: int, radius: int = 5) -> np.ndarray:
+    """cv2.inpaint on 16-bit depth (0.2 mm steps; Telea on float32 overshoots below 0)."""
+    u16 = np.clip(np.round(depth * 5000), 0, 65535).astype(np.uint16)
+    out = cv2.inpaint(u16, (depth <= 0).astype(np.uint8), radius, method)
+    return out.astype(np.float32) / 5000
+
+
+def errors(pred: np.ndarray, clean: np.ndarray, mask: np.ndarray) -> tuple[float, float, int]:
+    """Sum |e|, sum e^2, count over ``mask`` (pooled over frames later)."""
+    e = (pred - clean)[mask]
+    return float(np.abs(e).sum()), float((e ** 2).sum()), int(mask.sum())
+
+
+def pool(acc: dict) -> dict:
+    out = {}
+    for name, (s1, s2, n) in acc.items():
+        n = max(n, 1)
+        out[name] = {"mae_cm": 100 * s1 / n, "rmse_cm": 100 * np.sqrt(s2 / n)}
+    return out
+
+
+def run_preset(prior, frames, preset: str, seed: int) -> dict:
+    params = NOISE_PRESETS[preset]
+    acc = {k: [0.0, 0.0, 0] for k in ("valid/net", "valid/raw", "missing/net",
+                                      "missing/inpaint_telea", "missing/inpaint_ns",
+                                      "missing/nearest")}
+    inside = {"1s": 0, "2s": 0, "n": 0, "1s_valid": 0, "n_valid": 0, "1s_missing": 0,
+              "n_missing": 0}
+    ms, cpu_ms = [], []
+    for i, (color, clean) in enumerate(tqdm(frames, desc=f"bench {preset}", unit="frame")):
+        noisy = add_depth_noise(clean, np.random.default_rng([seed, i]), params)
+        t, c = time.perf_counter(), time.process_time()
+        D, S = prior.predict(color, noisy)
+        ms.append(1000 * (time.perf_counter() - t))
+        # CPU time of this process: what the frame costs on an idle core (wall time on a
+        # shared machine mostly measures the other jobs)
+        cpu_ms.append(1000 * (time.process_time() - c))
+        gt = clean > 0
+        valid, missing = gt & (noisy > 0), gt & (noisy <= 0)
+        fills = {"net": D, "inpaint_telea": inpaint_fill(noisy, cv2.INPAINT_TELEA),
+                 "inpaint_ns": inpaint_fill(noisy, cv2.INPAINT_NS), "nearest": nearest_fill(noisy)}
+        for key, pred in (("valid/net", D), ("valid/raw", noisy)):
+            for j, v in enumerate(errors(pred, clean, valid)):
+                acc[key][j] += v
+        for name, pred in fills.items():
+            for j, v in enumerate(errors(pred, clean, missing)):
+                acc[f"missing/{name}"][j] += v
+        err = np.abs(D - clean)
+        for tag, m in (("", gt), ("_valid", valid), ("_missing", missing)):
+            inside["1s" + tag] += int((err[m] < S[m]).sum())
+            inside["n" + tag] += int(m.sum())
+        inside["2s"] += int((err[gt] < 2 * S[gt]).sum())
+    res = pool(acc)
+    res["calibration"] = {
+        "within_1s": inside["1s"] / max(inside["n"], 1),
+        "within_2s": inside["2s"] / max(inside["n"], 1),
+        "within_1s_valid": inside["1s_valid"] / max(inside["n_valid"], 1),
+        "within_1s_missing": inside["1s_missing"] / max(inside["n_missing"], 1),
+    }
+    res["missing_fraction"] = inside["n_missing"] / max(inside["n"], 1)
+    res["ms_per_frame_median"] = float(np.median(ms))
+    res["cpu_ms_per_frame_median"] = float(np.median(cpu_ms))
+    res["n_frames"] = len(frames)
+    return res
+
+
+def slam_comparison(data: str, frames: int | None, overrides: list[str], out_dir: Path,
+                    net: DepthCompletionNet) -> dict:
+    """Two ``NeSLAM`` runs on ``data``: the config's raw-depth prior vs the learned prior."""
+    from neslam.data import open_dataset
+    from neslam.slam.cli import default_config_path
+    from neslam.slam.config import load_config
+    from neslam.slam.system import NeSLAM, dataset_kind
+
+    dataset = open_dataset(data, max_frames=frames)
+    cfg = load_config(default_config_path(dataset_kind(dataset)), overrides)
+    res = {}
+    for name, prior in (("raw_depth", None), ("depth_net", LearnedDepthPrior(net))):
+        t = time.perf_counter()
+        m = NeSLAM(cfg, depth_prior=prior).run(dataset, out_dir / name)
+        res[name] = {"wall_s": time.perf_counter() - t, **{k: m.get(k) for k in (
+            "image", "trajectory", "reconstruction", "errors")}}
+    return res
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--weights", default=None, help="default: the shipped weights")
+    p.add_argument("--scenes", type=int, default=3)
+    p.add_argument("--views", type=int, default=8)
+    p.add_argument("--presets", nargs="+", default=["default", "heavy"],
+                   choices=sorted(NOISE_PRESETS))
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/depth_benchmark/depth_completion.json")
+    p.add_argument("--slam", nargs="*", default=[], metavar="DATA",
+                   help="also run NeSLAM with / without the network on these datasets")
+    p.add_argument("--slam-frames", type=int, default=None)
+    p.add_argument("--slam-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="SLAM config override for both runs (repeatable)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    net = DepthCompletionNet.from_pretrained(args.weights)
+    prior = LearnedDepthPrior(net)
+    frames = []
+    for s in range(BENCH_SEED0, BENCH_SEED0 + args.scenes):
+        color, depth = render_scene(s, args.views)
+        frames += list(zip(color, depth))
+    with torch.no_grad():
+        prior.predict(frames[0][0], frames[0][1])  # warm-up, not timed
+    report = {"weights": str(args.weights or "shipped"), "scene_seeds":
+              [BENCH_SEED0, BENCH_SEED0 + args.scenes - 1], "views_per_scene": args.views,
+              "resolution": [320, 240], "threads": args.threads,
+              "presets": {pr: run_preset(prior, frames, pr, args.seed) for pr in args.presets}}
+    for data in args.slam:
+        report.setdefault("slam", {})[data] = slam_comparison(
+            data, args.slam_frames, args.slam_set,
+            Path(args.out).parent / f"slam_{Path(data).name}", net)
+        print(json.dumps(report["slam"][data], indent=1, default=str))
+    for pr, r in report["presets"].items():
+        print(f"\n== noise preset '{pr}' ({r['n_frames']} frames, "
+              f"{100 * r['missing_fraction']:.1f}% missing) ==")
+        print(f"{'pixels / method':32s} {'MAE cm':>8s} {'RMSE cm':>8s}")
+        for k, v in r.items():
+            if isinstance(v, dict) and "mae_cm" in v:
+                print(f"{k:32s} {v['mae_cm']:8.3f} {v['rmse_cm']:8.3f}")
+        c = r["calibration"]
+        print(f"|D-Dgt| < S: {100 * c['within_1s']:.1f}%   < 2S: {100 * c['within_2s']:.1f}%"
+              f"   (valid {100 * c['within_1s_valid']:.1f}%, missing "
+              f"{100 * c['within_1s_missing']:.1f}%)")
+        print(f"inference: {r['ms_per_frame_median']:.0f} ms/frame wall, "
+              f"{r['cpu_ms_per_frame_median']:.0f} ms CPU (median; {args.threads} thread(s), "
+              f"load average {os.getloadavg()[0]:.1f})")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(report, indent=1, default=str))
+    os.replace(tmp, out)
+    print(f"\nwrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,211 @@
+"""``neslam train depth``: train the depth completion network on synthetic rooms.
+
+Example (the command behind the shipped weights is recorded in
+``neslam/weights/depth_completion.md``)::
+
+    neslam train depth --out neslam/weights/depth_completion.pt --time-limit 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from neslam.errors import ConfigError
+from neslam.nets.depth_completion import WIDTHS, DepthCompletionNet, DepthNetConfig, gaussian_nll
+from neslam.nets.depth_data import (
+    TRAIN_SEED0,
+    VAL_SEED0,
+    batch_tensors,
+    completion_errors,
+    load_bank,
+    make_sample,
+    noise_for,
+    summarize_errors,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="runs/depth_completion/depth_completion.pt",
+                        help="weight file to write (atomically)")
+    parser.add_argument("--cache", default="runs/depth_data", help="rendered-frame cache")
+    parser.add_argument("--width", default="small", choices=sorted(WIDTHS))
+    parser.add_argument("--train-scenes", type=int, default=16)
+    parser.add_argument("--val-scenes", type=int, default=2)
+    parser.add_argument("--views", type=int, default=40, help="views per scene")
+    parser.add_argument("--crop", default="160x120", help="training crop WxH")
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--iters", type=int, default=4000)
+    parser.add_argument("--time-limit", type=float, default=20.0,
+                        help="minutes of training (the LR schedule follows whichever of "
+                             "iters / time runs out first)")
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--iterations", type=int, default=6, help="NLSPN steps")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--val-every", type=int, default=500)
+    parser.add_argument("--init", default=None,
+                        help="start from this weight file (fine-tuning); its config wins")
+
+
+def _crop(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError("crop", f"expected WxH, got {text!r}") from None
+    if w < 16 or h < 16:
+        raise ConfigError("crop", f"must be at least 16x16, got {text!r}")
+    return w, h
+
+
+def _check(args) -> None:
+    for name in ("train_scenes", "val_scenes", "views", "batch", "iters", "threads"):
+        if getattr(args, name) < 1:
+            raise ConfigError(name.replace("_", "-"), f"must be >= 1, got {getattr(args, name)}")
+    if not (math.isfinite(args.lr) and args.lr > 0):
+        raise ConfigError("lr", f"must be > 0, got {args.lr}")
+    if not args.time_limit > 0:
+        raise ConfigError("time-limit", f"must be > 0, got {args.time_limit}")
+
+
+def validation_set(bank, seed: int = 12345) -> list:
+    """Fixed noisy full frames of the held-out bank (half "default", half "heavy")."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(len(bank)):
+        params = noise_for(rng, presets=("default", "heavy")[i % 2:i % 2 + 1],
+                           scale_range=(1.0, 1.0))
+        out.append(make_sample(bank.color[i], bank.depth[i], rng, None, False, params))
+    return out
+
+
+@torch.no_grad()
+def evaluate(net: DepthCompletionNet, samples) -> dict:
+    """Pooled :func:`summarize_errors` of the net on full frames (eval mode)."""
+    was = net.training
+    net.eval()
+    parts = []
+    for color, noisy, clean in samples:
+        rgb, d, _ = batch_tensors([(color, noisy, clean)])
+        out = net(rgb, d)
+        parts.append(completion_errors(out["depth"][0, 0].numpy(), out["std"][0, 0].numpy(),
+                                       noisy, clean))
+    net.train(was)
+    return summarize_errors(parts)
+
+
+@torch.no_grad()
+def fit_std_scale(net: DepthCompletionNet, samples) -> float:
+    """Factor ``c`` minimising the Gaussian NLL of ``c * S`` on held-out frames.
+
+    For fixed D the NLL ``log(c^2 S^2) + e^2 / (c^2 S^2)`` is minimal at
+    ``c^2 = mean(e^2 / S^2)`` (a one-parameter temperature scaling of the uncertainty).
+    """
+    was = net.training
+    net.eval()
+    num, n = 0.0, 0
+    for color, noisy, clean in samples:
+        rgb, d, gt = batch_tensors([(color, noisy, clean)])
+        out = net(rgb, d)
+        m = gt > 0
+        num += float(((out["depth"] - gt)[m] / out["std"][m]).pow(2).sum())
+        n += int(m.sum())
+    net.train(was)
+    return math.sqrt(num / n) if n else 1.0
+
+
+def train(args) -> dict:
+    _check(args)
+    crop = _crop(args.crop)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    t0 = time.perf_counter()
+    train_bank = load_bank(range(TRAIN_SEED0, TRAIN_SEED0 + args.train_scenes), args.views,
+                           cache_dir=args.cache)
+    val_bank = load_bank(range(VAL_SEED0, VAL_SEED0 + args.val_scenes), max(args.views // 4, 2),
+                         cache_dir=args.cache)
+    val = validation_set(val_bank)
+    t_data = time.perf_counter() - t0
+
+    if args.init:
+        net = DepthCompletionNet.from_pretrained(args.init).train()
+    else:
+        net = DepthCompletionNet(DepthNetConfig(width=args.width, iterations=args.iterations))
+    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-4)
+    budget = args.time_limit * 60.0
+    t1 = time.perf_counter()
+    history, n_iters = [], 0
+    bar = tqdm(range(args.iters), desc="train depth", unit="it")
+    for it in bar:
+        progress = max(it / args.iters, (time.perf_counter() - t1) / budget)
+        if progress >= 1.0:
+            break
+        for g in opt.param_groups:  # warm-up then cosine decay on the progress fraction
+            g["lr"] = args.lr * min(1.0, (it + 1) / 100) * 0.5 * (1 + math.cos(math.pi * progress))
+        idx = rng.integers(0, len(train_bank), args.batch)
+        samples = [make_sample(train_bank.color[i], train_bank.depth[i], rng, crop) for i in idx]
+        rgb, noisy, clean = batch_tensors(samples)
+        out = net(rgb, noisy)
+        loss = gaussian_nll(out["depth"], out["std"], clean) + 0.5 * gaussian_nll(
+            out["depth_init"], out["std_init"], clean)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
+        opt.step()
+        n_iters = it + 1
+        if it % 20 == 0:
+            bar.set_postfix(loss=f"{loss.item():.3f}")
+        if (it + 1) % args.val_every == 0:
+            m = evaluate(net, val)
+            history.append({"iter": it + 1, "loss": loss.item(), **m})
+            tqdm.write(f"iter {it + 1}: " + json.dumps({k: round(v, 4) for k, v in m.items()}))
+    bar.close()
+    t_train = time.perf_counter() - t1
+    # fitted on the validation scenes; the benchmark scenes (seeds 950..) stay unseen
+    before = evaluate(net, val)
+    net.cfg.std_scale *= fit_std_scale(net, val)
+    final = {"iter": n_iters, **evaluate(net, val)}
+    meta = {
+        "command": "neslam train depth " + " ".join(shlex.quote(a) for a in sys.argv[3:])
+        if sys.argv[1:3] == ["train", "depth"] else " ".join(shlex.quote(a) for a in sys.argv),
+        "args": {k: v for k, v in vars(args).items() if not k.startswith("_")},
+        "train_seeds": [TRAIN_SEED0, TRAIN_SEED0 + args.train_scenes - 1],
+        "val_seeds": [VAL_SEED0, VAL_SEED0 + args.val_scenes - 1],
+        "init": args.init, "init_meta": getattr(net, "meta", None) if args.init else None,
+        "iters_done": n_iters, "data_s": t_data, "train_s": t_train,
+        "threads": args.threads, "validation_before_std_scale": before, "validation": final,
+        "std_scale": net.cfg.std_scale, "history": history,
+    }
+    # plain JSON types only: the weight file must load with torch.load(weights_only=True)
+    meta = json.loads(json.dumps(meta, default=float))
+    out_path = Path(args.out)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path.with_name(out_path.name + ".tmp")
+    torch.save(net.checkpoint(meta), tmp)
+    os.replace(tmp, out_path)
+    return meta
+
+
+def main(args) -> int:
+    meta = train(args)
+    print(json.dumps({"out": args.out, "iters": meta["iters_done"],
+                      "train_min": round(meta["train_s"] / 60, 1),
+                      **{k: round(v, 4) for k, v in meta["validation"].items()}}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(p)
+    sys.exit(main(p.parse_args()))

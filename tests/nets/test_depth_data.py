@@ -1,0 +1,95 @@
+"""Training data (noise, crops, augmentation), the error summary, and a tiny training run."""
+
+import argparse
+
+import numpy as np
+import pytest
+
+from neslam.errors import ConfigError
+from neslam.nets.depth_completion import DepthCompletionNet
+from neslam.nets.depth_data import completion_errors, make_sample, summarize_errors
+from neslam.nets.train_depth import add_arguments, train
+
+
+def _clean(H=48, W=64):
+    yy, xx = np.mgrid[:H, :W]
+    return (1.5 + 0.01 * xx + 0.005 * yy).astype(np.float32)
+
+
+def test_make_sample_is_seeded_and_crops():
+    color = np.random.default_rng(0).random((48, 64, 3), dtype=np.float32)
+    clean = _clean()
+    a = make_sample(color, clean, np.random.default_rng(7), crop=(32, 24))
+    b = make_sample(color, clean, np.random.default_rng(7), crop=(32, 24))
+    c = make_sample(color, clean, np.random.default_rng(8), crop=(32, 24))
+    for x, y in zip(a, b):
+        assert np.array_equal(x, y)
+    assert not np.array_equal(a[1], c[1])
+    col, noisy, gt = a
+    assert col.shape == (24, 32, 3) and noisy.shape == gt.shape == (24, 32)
+    assert 0 <= col.min() and col.max() <= 1
+    m = noisy > 0
+    assert 0.3 < m.mean() < 1.0  # some pixels dropped, most kept
+    assert 0 < np.abs(noisy - gt)[m].mean() < 0.05  # noisy, at the sensor model's scale
+
+
+def test_completion_errors_match_direct_computation():
+    rng = np.random.default_rng(2)
+    clean = _clean()
+    noisy = clean + rng.normal(0, 0.01, clean.shape).astype(np.float32)
+    noisy[rng.random(clean.shape) < 0.3] = 0
+    pred = clean + rng.normal(0, 0.004, clean.shape).astype(np.float32)
+    std = np.full(clean.shape, 0.004, np.float32)
+    s = summarize_errors([completion_errors(pred, std, noisy, clean)] * 2)
+    v, h = noisy > 0, noisy == 0
+    assert s["mae_valid_cm"] == pytest.approx(100 * np.abs(pred - clean)[v].mean(), rel=1e-5)
+    assert s["raw_mae_valid_cm"] == pytest.approx(100 * np.abs(noisy - clean)[v].mean(), rel=1e-5)
+    assert s["rmse_missing_cm"] == pytest.approx(
+        100 * np.sqrt(((pred - clean)[h] ** 2).mean()), rel=1e-5)
+    assert s["frac_within_1s"] == pytest.approx((np.abs(pred - clean) < std).mean())
+    assert 0.6 < s["frac_within_1s"] < 0.76  # a true Gaussian std gives ~68 %
+
+
+def _args(tmp_path, *extra):
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return p.parse_args(["--out", str(tmp_path / "w.pt"), "--cache", str(tmp_path / "cache"),
+                         "--train-scenes", "1", "--val-scenes", "1", "--views", "2",
+                         "--iters", "2", "--batch", "2", "--crop", "48x32", "--iterations", "1",
+                         "--val-every", "1", *extra])
+
+
+def test_tiny_training_run_writes_loadable_weights(tmp_path):
+    meta = train(_args(tmp_path))
+    assert meta["iters_done"] == 2 and len(meta["history"]) == 2
+    assert np.isfinite(meta["validation"]["mae_valid_cm"])
+    net = DepthCompletionNet.from_pretrained(tmp_path / "w.pt")
+    assert net.cfg.iterations == 1 and net.meta["val_seeds"][0] > net.meta["train_seeds"][1]
+    assert not list(tmp_path.glob("*.tmp"))
+    assert list((tmp_path / "cache").glob("*.npz"))  # frames cached for the next run
+
+
+@pytest.mark.parametrize("bad", [["--crop", "8x8"], ["--crop", "abc"], ["--lr", "-1"],
+                                 ["--batch", "0"]])
+def test_bad_training_arguments(tmp_path, bad):
+    with pytest.raises(ConfigError):
+        train(_args(tmp_path, *bad))
+    assert not (tmp_path / "w.pt").exists()
+
+
+def test_fit_std_scale_makes_normalised_errors_unit():
+    import torch
+
+    from neslam.nets.depth_completion import DepthNetConfig
+    from neslam.nets.train_depth import fit_std_scale
+
+    torch.manual_seed(0)
+    net = DepthCompletionNet(DepthNetConfig(iterations=1)).eval()
+    rng = np.random.default_rng(4)
+    color = rng.random((48, 64, 3), dtype=np.float32)
+    samples = [make_sample(color, _clean(), rng, None, False) for _ in range(2)]
+    c = fit_std_scale(net, samples)
+    assert c > 0 and abs(c - 1) > 1e-3  # the untrained S is far from calibrated
+    net.cfg.std_scale = c
+    c2 = fit_std_scale(net, samples)  # already calibrated: nothing left to fix
+    assert c2 == pytest.approx(1.0, abs=0.05)
