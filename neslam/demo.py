@@ -35,6 +35,26 @@ def _run_odometry(dataset, run_dir: Path) -> dict:
             100 * ev["static_ate"], "frames_lost": int(sum(result.lost))}
 
 
+def _headline(m: dict) -> dict:
+    """The figures a reader wants first, from the full metrics of a run."""
+    if "trajectory" not in m:
+        return m
+    out = {"ATE RMSE [cm]": m["trajectory"].get("ate_rmse_cm"),
+           "static camera ATE [cm]": m["trajectory"].get("static_ate_cm")}
+    rec = m.get("reconstruction", {})
+    for key, name in (("accuracy_cm", "Acc [cm]"), ("completion_cm", "Comp [cm]"),
+                      ("completion_ratio", "Comp-ratio [%]")):
+        if key in rec:
+            out[name] = rec[key]
+    img = m.get("image", {})
+    if "depth_l1_cm" in img:
+        out["Depth L1 [cm]"] = img["depth_l1_cm"]
+        out["PSNR [dB]"] = img.get("psnr_db")
+    if "timing" in m:
+        out["s / frame"] = m["timing"].get("s_per_frame")
+    return out
+
+
 def main(args: argparse.Namespace) -> int:
     from neslam.data import open_dataset
     from neslam.data.synth import generate
@@ -57,6 +77,6 @@ def main(args: argparse.Namespace) -> int:
     else:
         metrics = _run_odometry(dataset, run_dir)
 
-    print(json.dumps(metrics, indent=2, default=float))
-    print(f"outputs in {run_dir}")
+    print(json.dumps(_headline(metrics), indent=2, default=float))
+    print(f"outputs (trajectory, mesh, renders, metrics.json) in {run_dir}")
     return 0

@@ -50,7 +50,9 @@ class RenderConfig:
 class PriorConfig:
     """Depth prior (D, S) given to the sampler and the depth losses."""
 
-    kind: str = "sensor"  # "sensor": S from the Kinect noise model; "constant": S = constant
+    # "sensor": raw depth, S from the Kinect noise model; "constant": S = constant;
+    # "learned": D and S from the shipped depth completion network (neslam.nets)
+    kind: str = "sensor"
     # S = scale * (a + b * (z - z0)^2): the axial noise of a structured-light sensor
     # (Nguyen et al. 2012), in metres.
     sensor_a: float = 0.0012
@@ -192,7 +194,7 @@ class SLAMConfig:
         if r.n_strat + r.n_surface < 2:
             raise ConfigError("render.n_strat", "n_strat + n_surface must be >= 2")
         p = self.prior
-        _check_choice("prior.kind", p.kind, ("sensor", "constant"))
+        _check_choice("prior.kind", p.kind, ("sensor", "constant", "learned"))
         for name in ("sensor_a", "sensor_b", "sensor_z0"):
             _check_range(f"prior.{name}", getattr(p, name), 0, 10)
         _check_range("prior.scale", p.scale, 0, 100, lo_open=True)

@@ -69,8 +69,26 @@ class ConstantDepthPrior:
         return d, torch.where(d > 0, torch.full_like(d, self.std), torch.zeros_like(d))
 
 
-def prior_from_config(cfg) -> DepthPrior:
-    """The default prior of a :class:`~neslam.slam.config.PriorConfig`."""
+def prior_from_config(cfg, device="cpu") -> DepthPrior:
+    """The prior a :class:`~neslam.slam.config.PriorConfig` names.
+
+    ``"learned"`` is the shipped depth completion network (dense D and a learned S);
+    ``"sensor"`` (raw depth + noise model) is the paper's "w/o D_theta" ablation.
+    """
+    if cfg.kind == "learned":
+        from neslam.nets.depth_prior import LearnedDepthPrior
+
+        net_prior = LearnedDepthPrior(device=device)
+        floor = cfg.floor
+
+        def learned(frame):
+            D, S = net_prior(frame)
+            D = torch.as_tensor(D)
+            S = torch.as_tensor(S)
+            # same lower bound on S as the sensor prior, where the net gave a prior at all
+            return D, torch.where(D > 0, S.clamp(min=floor), S)
+
+        return learned
     if cfg.kind == "constant":
         return ConstantDepthPrior(cfg.constant)
     return SensorDepthPrior(cfg.sensor_a, cfg.sensor_b, cfg.sensor_z0, cfg.scale, cfg.floor)

@@ -81,7 +81,7 @@ class NeSLAM:
         cfg.validate()
         self.cfg = cfg
         self.device = torch.device(cfg.device)
-        self.depth_prior = depth_prior or prior_from_config(cfg.prior)
+        self.depth_prior = depth_prior or prior_from_config(cfg.prior, cfg.device)
         self.pixel_selector = pixel_selector or RandomPixelSelector(cfg.seed, cfg.tracking.edge)
         self.field = None
         self.out: RunFolder | None = None

@@ -59,7 +59,7 @@ def test_parse_override():
     ("mode=fast", "mode"),
     ("mapping.iters=2.5", "mapping.iters"),
     ("mapping_only=3", "mapping_only"),
-    ("prior.kind=learned", "prior.kind"),
+    ("prior.kind=oracle", "prior.kind"),
     ("render.near=.nan", "render.near"),
     ("mapping.fine_ratio=0.1", "mapping.fine_ratio"),
 ])

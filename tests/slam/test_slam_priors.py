@@ -53,3 +53,18 @@ def test_selector_is_seeded():
     a = RandomPixelSelector(3)(f, 20)
     b = RandomPixelSelector(3)(f, 20)
     assert torch.equal(a, b) and not torch.equal(a, RandomPixelSelector(4)(f, 20))
+
+
+def test_learned_prior_from_config_fills_holes_with_floored_std(tiny_room):
+    from neslam.data import open_dataset
+
+    f = open_dataset(tiny_room)[0]
+    cfg = PriorConfig(kind="learned", floor=0.01)
+    D, S = prior_from_config(cfg)(f)
+    assert D.shape == f.depth.shape and torch.isfinite(D).all() and torch.isfinite(S).all()
+    holes = torch.from_numpy(f.depth == 0)
+    assert holes.any() and (D[holes] > 0).float().mean() > 0.9  # the net completes holes
+    assert (S[D > 0] >= 0.01 - 1e-7).all()
+    clean = torch.from_numpy(f.depth_clean)
+    ok = (D > 0) & (clean > 0)
+    assert (D[ok] - clean[ok]).abs().median() < 0.05
