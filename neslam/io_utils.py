@@ -43,3 +43,16 @@ def _json_default(o):
 def write_json_atomic(path: str | Path, data) -> None:
     """JSON (numpy scalars/arrays and paths allowed) written atomically."""
     atomic_write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
+
+
+def iter_text_rows(path: Path):
+    """``(line_number, fields, stripped_line)`` for each data line of a whitespace table.
+
+    Blank lines and ``#`` comments are skipped; commas count as separators, as the TUM
+    tools accept both.
+    """
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for lineno, line in enumerate(f, 1):
+            s = line.strip()
+            if s and not s.startswith("#"):
+                yield lineno, s.replace(",", " ").split(), s

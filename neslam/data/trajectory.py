@@ -9,7 +9,7 @@ import torch
 
 from neslam.errors import DataError
 from neslam.geometry.pose import is_valid_pose, matrix_to_tum, tum_to_matrix
-from neslam.io_utils import atomic_write_text
+from neslam.io_utils import atomic_write_text, iter_text_rows
 
 
 def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -22,25 +22,20 @@ def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if not path.is_file():
         raise DataError("trajectory file not found", path)
     stamps, rows = [], []
-    with open(path, encoding="utf-8", errors="replace") as f:
-        for lineno, line in enumerate(f, 1):
-            s = line.strip()
-            if not s or s.startswith("#"):
-                continue
-            parts = s.replace(",", " ").split()
-            if len(parts) != 8:
-                raise DataError(f"expected 8 values 'timestamp tx ty tz qx qy qz qw', got "
-                                f"{len(parts)}", path, lineno)
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise DataError(f"non-numeric value in '{s}'", path, lineno) from None
-            if not all(np.isfinite(vals)):
-                raise DataError("non-finite value (NaN/inf)", path, lineno)
-            if np.linalg.norm(vals[4:]) < 1e-8:
-                raise DataError("zero quaternion", path, lineno)
-            stamps.append(vals[0])
-            rows.append(vals[1:])
+    for lineno, parts, s in iter_text_rows(path):
+        if len(parts) != 8:
+            raise DataError(f"expected 8 values 'timestamp tx ty tz qx qy qz qw', got "
+                            f"{len(parts)}", path, lineno)
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise DataError(f"non-numeric value in '{s}'", path, lineno) from None
+        if not all(np.isfinite(vals)):
+            raise DataError("non-finite value (NaN/inf)", path, lineno)
+        if np.linalg.norm(vals[4:]) < 1e-8:
+            raise DataError("zero quaternion", path, lineno)
+        stamps.append(vals[0])
+        rows.append(vals[1:])
     if not rows:
         raise DataError("trajectory file has no poses", path)
     poses = tum_to_matrix(torch.tensor(rows, dtype=torch.float64)).numpy()

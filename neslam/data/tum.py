@@ -31,6 +31,7 @@ from neslam.data.trajectory import read_tum_trajectory
 from neslam.errors import DataError
 from neslam.geometry.camera import Intrinsics, preset, undistort_maps
 from neslam.geometry.pose import make_pose, so3_exp, so3_log
+from neslam.io_utils import iter_text_rows
 
 TUM_DEPTH_SCALE = 5000.0
 
@@ -45,26 +46,21 @@ def read_file_list(path: str | Path) -> tuple[np.ndarray, list[str], list[int]]:
     if not path.is_file():
         raise DataError("file list not found", path)
     stamps, names, lines, seen = [], [], [], {}
-    with open(path, encoding="utf-8", errors="replace") as f:
-        for lineno, line in enumerate(f, 1):
-            s = line.strip()
-            if not s or s.startswith("#"):
-                continue
-            parts = s.replace(",", " ").split()
-            if len(parts) < 2:
-                raise DataError(f"expected 'timestamp path', got '{s}'", path, lineno)
-            try:
-                t = float(parts[0])
-            except ValueError:
-                raise DataError(f"non-numeric timestamp '{parts[0]}'", path, lineno) from None
-            if not np.isfinite(t):
-                raise DataError(f"non-finite timestamp '{parts[0]}'", path, lineno)
-            if t in seen:
-                raise DataError(f"timestamp {parts[0]} repeats line {seen[t]}", path, lineno)
-            seen[t] = lineno
-            stamps.append(t)
-            names.append(parts[1])
-            lines.append(lineno)
+    for lineno, parts, s in iter_text_rows(path):
+        if len(parts) < 2:
+            raise DataError(f"expected 'timestamp path', got '{s}'", path, lineno)
+        try:
+            t = float(parts[0])
+        except ValueError:
+            raise DataError(f"non-numeric timestamp '{parts[0]}'", path, lineno) from None
+        if not np.isfinite(t):
+            raise DataError(f"non-finite timestamp '{parts[0]}'", path, lineno)
+        if t in seen:
+            raise DataError(f"timestamp {parts[0]} repeats line {seen[t]}", path, lineno)
+        seen[t] = lineno
+        stamps.append(t)
+        names.append(parts[1])
+        lines.append(lineno)
     return np.asarray(stamps, dtype=np.float64), names, lines
 
 
