@@ -43,13 +43,26 @@ def _fmt(row: dict, key: str, fmt: str) -> str:
     return fmt.format(v)
 
 
+def status_text(row: dict) -> str:
+    """The row's status plus warnings a reader must see next to its numbers."""
+    parts = [row["status"]]
+    if row.get("nothing_tracked"):
+        parts.append(f"not tracked: ATE >= 90% of a motionless camera's "
+                     f"({row.get('static_ate_cm', float('nan')):.2f} cm)")
+    rate = row.get("registration_rate")
+    if rate is not None and rate < 0.5:
+        parts.append(f"only {row.get('registered')}/{row.get('submitted')} frames registered: "
+                     "ATE not comparable")
+    return "; ".join(parts)
+
+
 def markdown_table(rows: list[dict], rpe_delta: int = 30) -> str:
     heads = [h.replace("RPE-30", f"RPE-{rpe_delta}") for _, h, _ in COLUMNS]
     lines = ["| " + " | ".join(heads) + " | status |",
              "|" + "---|" * (len(COLUMNS) + 1)]
     for r in rows:
         cells = [_fmt(r, k, f) for k, _, f in COLUMNS]
-        lines.append("| " + " | ".join(cells) + f" | {r['status']} |")
+        lines.append("| " + " | ".join(cells) + f" | {status_text(r)} |")
     return "\n".join(lines)
 
 

@@ -213,3 +213,15 @@ def test_merge_results_later_run_wins():
                                                                  ("d2", "m")]
     assert m["rows"][0]["ate_rmse_cm"] == 2.0
     assert m["meta"]["wall_s"] == 3.0 and "d1/m" in m["series"]
+
+
+def test_status_warns_on_untracked_and_unregistered_rows():
+    from neslam.bench.report import status_text
+
+    assert status_text({"status": "ok"}) == "ok"
+    s = status_text({"status": "ok", "nothing_tracked": True, "static_ate_cm": 4.4})
+    assert "not tracked" in s and "4.40" in s
+    s = status_text({"status": "ok", "registration_rate": 0.03, "registered": 3,
+                     "submitted": 100})
+    assert "3/100" in s and "not comparable" in s
+    assert "not comparable" not in status_text({"status": "ok", "registration_rate": 0.96})
