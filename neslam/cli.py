@@ -24,20 +24,28 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="neslam", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name, (module, help_) in SUBCOMMANDS.items():
+def add_module_commands(sub, table: dict[str, tuple[str, str]], main_key: str) -> None:
+    """One sub-parser per ``name -> (module, help)``; ``args.<main_key>`` is its ``main``.
+
+    A command whose module is not part of this build is simply not offered; any other
+    import error is a bug and propagates.
+    """
+    for name, (module, help_) in table.items():
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:
-            # A subcommand whose module is not part of this build is simply not offered.
             if e.name and module.startswith(e.name):
                 continue
             raise
         p = sub.add_parser(name, help=help_, description=help_)
         mod.add_arguments(p)
-        p.set_defaults(_main=mod.main)
+        p.set_defaults(**{main_key: mod.main})
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="neslam", description=__doc__.splitlines()[0])
+    add_module_commands(parser.add_subparsers(dest="command", required=True), SUBCOMMANDS,
+                        "_main")
     return parser
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 
 # what -> module exposing add_arguments(parser) / main(args)
 TRAINERS: dict[str, tuple[str, str]] = {
@@ -14,17 +13,10 @@ TRAINERS: dict[str, tuple[str, str]] = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="what", required=True)
-    for name, (module, help_) in TRAINERS.items():
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as e:
-            if e.name and module.startswith(e.name):
-                continue  # that network is not part of this build yet
-            raise
-        p = sub.add_parser(name, help=help_, description=help_)
-        mod.add_arguments(p)
-        p.set_defaults(_train_main=mod.main)
+    from neslam.cli import add_module_commands
+
+    add_module_commands(parser.add_subparsers(dest="what", required=True), TRAINERS,
+                        "_train_main")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -27,3 +27,12 @@ def tum_root() -> Path:
 def _seed():
     torch.manual_seed(0)
     np.random.seed(0)
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Small torch ops are 10-20x slower with 2 threads than 1 on a busy 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

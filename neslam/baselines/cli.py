@@ -78,10 +78,10 @@ def _poses_for(dataset, spec: str, anchor: bool = True) -> np.ndarray:
 
 
 def main(args) -> int:
-    from neslam.baselines.common import write_json_atomic
     from neslam.bench.methods import Context, build_config
     from neslam.bench.suite import score_mesh, score_track
     from neslam.data import open_dataset
+    from neslam.io_utils import write_json_atomic
 
     opts = parse_sets(args.set)
     dataset = open_dataset(args.data, resolution=parse_resolution(args.resolution),

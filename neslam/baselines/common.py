@@ -19,7 +19,7 @@ from neslam.data.trajectory import write_tum_trajectory
 from neslam.errors import DataError
 from neslam.geometry import orthonormalize as _orthonormalize
 from neslam.geometry import pose_inverse, se3_exp, se3_log, so3_log
-from neslam.io_utils import write_json_atomic  # noqa: F401  (re-exported for cli/report)
+from neslam.io_utils import write_json_atomic
 
 
 @dataclass

@@ -8,8 +8,6 @@ and averaged with weight 1 per observation (Curless & Levoy).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +18,7 @@ from tqdm import tqdm
 from neslam.data.frame import RGBDDataset
 from neslam.errors import ConfigError, DataError, ShapeError
 from neslam.geometry import Intrinsics, depth_to_world_points, in_frustum, world_to_pixels
+from neslam.io_utils import atomic_write_bytes
 
 
 @dataclass
@@ -156,19 +155,10 @@ def fuse_dataset(dataset: RGBDDataset, poses: np.ndarray, cfg: TSDFConfig | None
 
 
 def write_mesh_ply(path: str | Path, vertices, faces, colors=None) -> None:
-    """Write a PLY mesh atomically (trimesh export to a temp file, then rename)."""
+    """Write a PLY mesh atomically."""
     import trimesh
 
     path = Path(path)
     vc = None if colors is None else np.clip(np.asarray(colors) * 255, 0, 255).astype(np.uint8)
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, vertex_colors=vc, process=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.ply")
-    os.close(fd)
-    try:
-        mesh.export(tmp, file_type="ply")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, mesh.export(file_type="ply"))

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+import io
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from neslam.baselines.common import write_json_atomic
+from neslam.io_utils import atomic_write_bytes, atomic_write_text, write_json_atomic
 
 # (key, header, format) of the main table
 COLUMNS = [
@@ -89,14 +88,9 @@ def results_markdown(result: dict) -> str:
 
 
 def _save_fig(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _top_axes(xyz: np.ndarray) -> tuple[int, int]:
@@ -180,10 +174,7 @@ def write_report(result: dict, out_dir: str | Path) -> dict:
     plots = write_plots(result, out_dir)
     write_json_atomic(out_dir / "results.json", _clean(result))
     md = out_dir / "results.md"
-    fd, tmp = tempfile.mkstemp(dir=out_dir, prefix="results.md", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(results_markdown(result))
-    os.replace(tmp, md)
+    atomic_write_text(md, results_markdown(result))
     return {"json": out_dir / "results.json", "md": md, "plots": plots}
 
 

@@ -14,7 +14,6 @@ behaviour on bad input (no exception, never NaN):
 from __future__ import annotations
 
 import copy
-import os
 import warnings
 from pathlib import Path
 from typing import Callable
@@ -24,7 +23,10 @@ import numpy as np
 import torch
 
 from neslam.errors import ShapeError
+from neslam.io_utils import atomic_write_bytes
 from neslam.nets.depth_completion import DepthCompletionNet, gaussian_nll
+from neslam.viz import colorize as _colorize
+from neslam.viz import encode_png
 
 
 class LearnedDepthPrior:
@@ -140,10 +142,8 @@ def colorize(x: np.ndarray, vmin: float | None = None, vmax: float | None = None
         return np.zeros((*x.shape, 3), np.uint8)
     lo = float(np.percentile(x[ok], 1)) if vmin is None else vmin
     hi = float(np.percentile(x[ok], 99)) if vmax is None else vmax
-    u8 = (255 * np.clip((np.where(ok, x, lo) - lo) / max(hi - lo, 1e-9), 0, 1)).astype(np.uint8)
-    img = cv2.applyColorMap(u8, cv2.COLORMAP_TURBO if colormap is None else colormap)
-    img[~ok] = 0
-    return img
+    return _colorize(np.where(ok, x, lo), lo, hi, ok,
+                     cv2.COLORMAP_TURBO if colormap is None else colormap)
 
 
 def write_prior_images(out_dir, index: int, D: np.ndarray, S: np.ndarray,
@@ -155,9 +155,6 @@ def write_prior_images(out_dir, index: int, D: np.ndarray, S: np.ndarray,
     for name, img in (("depth", colorize(D, 0.0 if max_depth else None, max_depth)),
                       ("std", colorize(S))):
         p = out_dir / f"{index:06d}_{name}.png"
-        tmp = p.with_name(p.stem + ".tmp.png")
-        if not cv2.imwrite(str(tmp), img):
-            raise OSError(f"{tmp}: could not write image")
-        os.replace(tmp, p)
+        atomic_write_bytes(p, encode_png(img))
         paths.append(p)
     return tuple(paths)

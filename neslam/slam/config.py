@@ -300,7 +300,7 @@ def parse_override(item: str) -> tuple[str, object]:
 
 
 def save_config(cfg: SLAMConfig, path: str | Path) -> None:
-    from neslam.slam.outputs import atomic_write_text
+    from neslam.io_utils import atomic_write_text
 
     atomic_write_text(path, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
 

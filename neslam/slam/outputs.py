@@ -24,26 +24,8 @@ import cv2
 import numpy as np
 
 from neslam.data.trajectory import write_tum_trajectory
-from neslam.io_utils import atomic_write_bytes, atomic_write_text  # noqa: F401
-
-
-def colorize(x: np.ndarray, vmin: float, vmax: float, valid: np.ndarray | None = None,
-             cmap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
-    """``(H, W)`` scalar image -> ``(H, W, 3)`` uint8 BGR colour map; invalid pixels black."""
-    x = np.nan_to_num(np.asarray(x, dtype=np.float64), nan=vmin)
-    span = max(vmax - vmin, 1e-9)
-    u8 = (np.clip((x - vmin) / span, 0, 1) * 255).astype(np.uint8)
-    out = cv2.applyColorMap(u8, cmap)
-    if valid is not None:
-        out[~valid] = 0
-    return out
-
-
-def encode_png(img: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
+from neslam.io_utils import atomic_write_bytes, atomic_write_text
+from neslam.viz import colorize, encode_png
 
 
 def _json_safe(x):

@@ -5,14 +5,8 @@ from neslam.data.frame import RGBDFrame
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _one_torch_thread():
-    """The trackers' small torch ops are 10-20x slower with 2 threads on a busy 2-core box."""
-    import torch
-
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+def _one_torch_thread(one_torch_thread):
+    """Every baseline test module runs with one torch thread (see tests/conftest.py)."""
 
 
 @pytest.fixture(scope="session")

@@ -11,15 +11,7 @@ from neslam.bench.report import markdown_table
 from neslam.bench.suite import PeakRSS, add_time_ratios
 from neslam.errors import ConfigError, DataError
 
-
-@pytest.fixture(scope="module", autouse=True)
-def _one_torch_thread():
-    import torch
-
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny_config(cache) -> dict:

@@ -1,4 +1,5 @@
 import numpy as np
+import torch
 import trimesh
 
 from neslam.geometry import Intrinsics, is_valid_pose, look_at, make_intersector, render_mesh_depth
@@ -7,8 +8,6 @@ from neslam.geometry import Intrinsics, is_valid_pose, look_at, make_intersector
 def test_look_at_points_the_optical_axis_at_the_target():
     eye, target = np.array([0.5, -1.0, 1.2]), np.array([3.0, 2.0, 0.8])
     T = look_at(eye, target, roll=0.3)
-    import torch
-
     assert is_valid_pose(torch.from_numpy(T)[None]).all()
     z = (target - eye) / np.linalg.norm(target - eye)
     assert np.allclose(T[:3, 2], z) and np.allclose(T[:3, 3], eye)
