@@ -126,6 +126,10 @@ def test_time_ratio_against_reference():
 
 
 def test_peak_rss_sees_an_allocation():
+    import gc
+
+    # Garbage left by earlier tests, freed mid-block, would hide the allocation from RSS.
+    gc.collect()
     with PeakRSS() as mem:
         x = np.ones(60 * 2**20 // 8)  # 60 MB, touched
         x.sum()
