@@ -42,9 +42,6 @@ methods:
   - {name: "neslam + D_theta", type: neslam, set: ["prior.kind=learned"], datasets: [synth_room]}
   - {name: "w/o D_theta", type: neslam, set: ["prior.kind=sensor"], datasets: [synth_room]}
   - {name: "w/o SDF", type: neslam, set: ["field.sdf=false"], datasets: [synth_room]}
-  - {name: "w/o refinement", type: neslam, set: ["refine.enabled=false"],
-     datasets: [synth_room]}
-  - {name: "w/o patch-wise loss", type: neslam, set: ["tracking.patch_loss=false"],
-     datasets: [synth_room]}
-  - {name: "w/o ICP loss", type: neslam, set: ["tracking.icp_weight=0"],
-     datasets: [synth_room]}
+  # tracking rows (random pixels vs keypoints and their ablations): configs/bench_tracking.yaml
+  - {name: "neslam keypoints", type: neslam, set: ["tracking.selector=keypoints"],
+     datasets: [synth_room, tum_fr1_rpy]}

@@ -37,6 +37,36 @@ tracking:
   max_translation: 0.15
   max_rotation_deg: 15.0
   min_valid_pixels: 30
+  lr_decay: 1.0
+  lr_trans_ratio: 1.0
+  selector: random
+  n_keypoints: 48
+  min_keypoints: 12
+  keypoint_threshold: 0.005
+  keypoint_nms: 3
+  patch_loss: true
+  patch_size: 3
+  depth_weight: 0.35
+  icp_weight: 0.2
+  icp_keypoints: 150
+  icp_radius: 24.0
+  icp_max_px: 24.0
+  icp_trim: 0.5
+  icp_min_similarity: 0.3
+  init_from_keypoints: true
+  init_method: pnp
+  init_min_inliers: 15
+  init_threshold: 0.03
+  init_px: 3.0
+refine:
+  enabled: true
+  every: 2
+  views: 2
+  steps: 3
+  lr: 0.0003
+  rot_deg: 5.0
+  trans_m: 0.05
+  scale: 0.5
 mapping:
   every: 5
   iters: 15
@@ -44,6 +74,7 @@ mapping:
   n_pixels: 512
   window: 0
   keyframe_every: 5
+  current_ratio: 0.0
   mid_ratio: 0.4
   fine_ratio: 0.6
   lr_mid: 0.05

@@ -125,8 +125,13 @@ def run_neslam(dataset, spec, ctx: Context) -> MethodOutput:
         from neslam.slam import NeSLAM, load_config
     except ImportError as e:
         raise NotAvailable(f"neslam.slam not importable ({e})") from None
+    from neslam.slam.cli import default_config_path
+    from neslam.slam.system import dataset_kind
+
+    # no config named: the dataset kind's preset, exactly what `neslam run` would use
+    path = spec.config or default_config_path(dataset_kind(dataset))
     try:
-        cfg = load_config(spec.config, overrides=[*spec.set, f"seed={ctx.seed}"])
+        cfg = load_config(path, overrides=[*spec.set, f"seed={ctx.seed}"])
     except ConfigError as e:
         # an ablation flag the system does not have (yet) is a missing part, not a typo here
         raise NotAvailable(str(e)) from None

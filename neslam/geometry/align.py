@@ -66,3 +66,49 @@ def apply_similarity(s: float, R: np.ndarray, t: np.ndarray, poses: np.ndarray) 
     out[:, :3, :3] = R @ out[:, :3, :3]
     out[:, :3, 3] = (s * (R @ out[:, :3, 3].T)).T + t
     return out
+
+
+def ransac_rigid(src: np.ndarray, dst: np.ndarray, threshold: float, iters: int = 200,
+                 min_inliers: int = 3, seed: int = 0):
+    """Rigid ``R, t`` with ``dst ~= R @ src + t`` robust to wrong correspondences.
+
+    RANSAC on minimal 3-point samples, scored by the number of pairs within ``threshold``
+    (same unit as the points), then Umeyama on the best sample's inliers, re-scored.
+
+    Args:
+        src, dst: ``(N, 3)`` putative correspondences.
+
+    Returns:
+        ``(R (3, 3), t (3,), inliers (N,) bool)``, or ``None`` when N < 3 or no model
+        reaches ``min_inliers``.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
+        raise ValueError(f"src and dst must both be (N, 3), got {src.shape}, {dst.shape}")
+    n = len(src)
+    if n < 3:
+        return None
+    rng = np.random.default_rng(seed)
+    best = None
+    for _ in range(iters):
+        idx = rng.choice(n, 3, replace=False)
+        a = src[idx]
+        # nearly collinear samples give an ill-defined rotation
+        if np.linalg.norm(np.cross(a[1] - a[0], a[2] - a[0])) < 1e-6:
+            continue
+        _, R, t = umeyama(a, dst[idx])
+        inl = np.linalg.norm(src @ R.T + t - dst, axis=1) < threshold
+        if best is None or inl.sum() > best.sum():
+            best = inl
+    if best is None or best.sum() < max(min_inliers, 3):
+        return None
+    for _ in range(2):  # refit on the inliers, then re-score
+        _, R, t = umeyama(src[best], dst[best])
+        inl = np.linalg.norm(src @ R.T + t - dst, axis=1) < threshold
+        if inl.sum() < 3:
+            break
+        best = inl
+    if best.sum() < max(min_inliers, 3):
+        return None
+    return R, t, best

@@ -182,14 +182,17 @@ def is_valid_pose(T: torch.Tensor, atol: float = 1e-3) -> torch.Tensor:
 
 
 class PoseParameter(torch.nn.Module):
-    """A batch of poses an optimiser can update: ``T = T_base @ exp(delta)``.
+    """A batch of poses an optimiser can update: ``T = T_base @ exp(scale * delta)``.
 
     ``delta`` ``(B, 6)`` starts at zero, so a step is a small right (camera-frame)
     perturbation, which keeps Adam well conditioned whatever the base pose.
+    ``scale`` ``(6,)`` (``[v, w]`` order, default ones) sets each coordinate's step per unit
+    of ``delta``: Adam takes steps of about its lr in every coordinate, so this is how
+    translation (metres) and rotation (radians) get different step sizes.
     Call :meth:`rebase` to fold the update into the base and zero ``delta``.
     """
 
-    def __init__(self, T_base: torch.Tensor):
+    def __init__(self, T_base: torch.Tensor, scale=None):
         super().__init__()
         _check_mat(T_base, "T_base")
         if T_base.dim() == 2:
@@ -197,10 +200,14 @@ class PoseParameter(torch.nn.Module):
         self.register_buffer("T_base", T_base.detach().clone())
         self.delta = torch.nn.Parameter(torch.zeros(T_base.shape[0], 6, dtype=T_base.dtype,
                                                     device=T_base.device))
+        sc = torch.ones(6) if scale is None else torch.as_tensor(scale, dtype=T_base.dtype)
+        if sc.shape != (6,) or not torch.isfinite(sc).all():
+            raise ShapeError(f"scale must be 6 finite numbers, got {tuple(sc.shape)}")
+        self.register_buffer("scale", sc.to(T_base))
 
     def forward(self) -> torch.Tensor:
         """Current poses ``(B, 4, 4)``."""
-        return self.T_base @ se3_exp(self.delta)
+        return self.T_base @ se3_exp(self.delta * self.scale)
 
     @torch.no_grad()
     def rebase(self) -> None:

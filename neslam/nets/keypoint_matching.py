@@ -71,6 +71,11 @@ def keypoint_icp_loss(
     K: torch.Tensor,
     match_idx: torch.Tensor | None = None,
     max_px: float | None = None,
+    desc_prev: torch.Tensor | None = None,
+    desc_cur: torch.Tensor | None = None,
+    min_similarity: float | None = None,
+    radius: float | None = None,
+    trim: float | None = None,
 ) -> torch.Tensor:
     """Mean L1 pixel error of matched keypoints after reprojection (the paper's L_ICP).
 
@@ -84,6 +89,16 @@ def keypoint_icp_loss(
             ``None`` matches each projection to the nearest current keypoint in pixels,
             the ICP correspondence step.
         max_px: pairs farther apart than this after projection are ignored (outliers).
+        desc_prev, desc_cur: ``(N, D)`` / ``(M, D)`` unit descriptors; with
+            ``min_similarity``, a nearest-pixel pair whose descriptors' cosine is below it is
+            dropped (the descriptor check of the correspondence step).
+        radius: with descriptors, the match of a projection is the current keypoint of
+            highest descriptor similarity within ``radius`` pixels, not the nearest one
+            (measured on tum_fr1_rpy_200 at 320x240, 8.6 px median motion between frames:
+            69 % correct within 24 px against 58 % for the nearest keypoint).
+        trim: keep only this fraction of the pairs, those of smallest error (a trimmed
+            mean): about a third of the matches are wrong, and in a plain mean they
+            dominate, pulling the pose in random directions.
 
     Returns:
         scalar loss in pixels (0 with no valid pair, still attached to the graph).
@@ -108,7 +123,22 @@ def keypoint_icp_loss(
         if kp_cur_uv.shape[0] == 0:
             return T.sum() * 0.0
         # correspondence search is not differentiated: the pose moves the projections only
-        j = torch.cdist(proj.detach(), kp_cur_uv).argmin(1)
+        dist = torch.cdist(proj.detach(), kp_cur_uv)
+        have_desc = desc_prev is not None and desc_cur is not None
+        if have_desc and (desc_prev.shape[0] != kp_prev_uv.shape[0]
+                          or desc_cur.shape[0] != kp_cur_uv.shape[0]):
+            raise ShapeError(f"descriptors {tuple(desc_prev.shape)}, {tuple(desc_cur.shape)} "
+                             f"do not match the keypoints")
+        if have_desc and radius is not None:
+            sim_all = desc_prev.to(dtype) @ desc_cur.to(dtype).t()
+            near = dist <= radius
+            j = torch.where(near, sim_all, torch.full_like(sim_all, -3.0)).argmax(1)
+            ok = ok & near.any(1)
+        else:
+            j = dist.argmin(1)
+        if min_similarity is not None and have_desc:
+            sim = (desc_prev.to(dtype) * desc_cur.to(dtype)[j]).sum(-1)
+            ok = ok & (sim >= min_similarity)
     else:
         i, j = match_idx[:, 0].long(), match_idx[:, 1].long()
         proj, ok = project_keypoints(kp_prev_uv[i], d[i], T, K)
@@ -118,4 +148,8 @@ def keypoint_icp_loss(
         ok = ok & (err.detach() <= max_px)
     if not bool(ok.any()):
         return T.sum() * 0.0
-    return err[ok].mean()
+    err = err[ok]
+    if trim is not None and err.numel() > 1:
+        keep = max(1, int(round(trim * err.numel())))
+        err = torch.topk(err, keep, largest=False).values
+    return err.mean()

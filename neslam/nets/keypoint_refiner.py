@@ -220,14 +220,32 @@ def textured_plane_renderer(texture: np.ndarray, plane_z: float = 2.0,
     return render
 
 
-def field_render_fn(field, near: float, far: float, **render_kw) -> RenderFn:
-    """``render_fn`` over a neural map: :func:`neslam.render.render_image` of ``field``."""
+def field_render_fn(field, near: float, far: float, scale: float = 1.0, **render_kw) -> RenderFn:
+    """``render_fn`` over a neural map: :func:`neslam.render.render_image` of ``field``.
+
+    ``scale < 1`` renders at that fraction of the requested size and upsamples (bilinear
+    colour, nearest depth, so no depth is invented across edges): rendering, not the
+    detector, dominates refinement cost on a CPU.
+    """
+    import torch.nn.functional as F
+
     from neslam.render import render_image
+
+    if not 0 < scale <= 1:
+        raise ValueError(f"scale must be in (0, 1], got {scale}")
 
     def render(T_wc: np.ndarray, intrinsics: Intrinsics):
         dev = next(field.parameters()).device
         T = torch.as_tensor(T_wc, dtype=torch.float32, device=dev)
-        out = render_image(field, T, intrinsics, near, far, **render_kw)
-        return out["color"].cpu(), out["depth"].cpu()
+        W, H = intrinsics.width, intrinsics.height
+        small = intrinsics if scale == 1 else intrinsics.resize(max(int(round(W * scale)), 8),
+                                                                 max(int(round(H * scale)), 8))
+        out = render_image(field, T, small, near, far, **render_kw)
+        color, depth = out["color"].cpu(), out["depth"].cpu()
+        if small is not intrinsics:
+            color = F.interpolate(color.permute(2, 0, 1)[None], size=(H, W), mode="bilinear",
+                                  align_corners=False)[0].permute(1, 2, 0)
+            depth = F.interpolate(depth[None, None], size=(H, W), mode="nearest")[0, 0]
+        return color, depth
 
     return render

@@ -81,6 +81,60 @@ class TrackingConfig:
     max_translation: float = 0.15  # metres
     max_rotation_deg: float = 15.0
     min_valid_pixels: int = 30  # fewer valid depth pixels: colour-only tracking
+    # lr of the last iteration as a fraction of the first (geometric decay): a large first
+    # step reaches the fast rotations of hand-held sequences, the small last ones settle
+    lr_decay: float = 1.0
+    # translation step per rotation step: Adam moves every se(3) coordinate by ~lr per
+    # iteration, i.e. 1 cm per 0.57 deg at lr 1e-2, far more translation than a hand-held
+    # camera makes in 1/30 s
+    lr_trans_ratio: float = 1.0
+    # --- keypoint tracking (Sec. III-D/E) ---------------------------------------------------
+    # "random": n_pixels uniform valid-depth pixels redrawn every iteration, L_D_v + l1 L_c
+    # (NICE-SLAM's tracker, the core's baseline); "keypoints": the frame's detected keypoints
+    # with patch-wise losses and the ICP term; too few keypoints fall back to random pixels.
+    selector: str = "random"
+    n_keypoints: int = 48  # tracking keypoints (x 9 rays with 3x3 patches)
+    min_keypoints: int = 12  # fewer detected: random pixels fill up (logged)
+    keypoint_threshold: float = 0.005
+    keypoint_nms: int = 3
+    patch_loss: bool = True  # 3x3 patch per keypoint; False = its centre pixel only
+    patch_size: int = 3
+    depth_weight: float = 0.35  # lambda_pD of the plain patch depth L1 (keypoint mode)
+    icp_weight: float = 0.2  # lambda_2 of L_ICP; 0 = off (the "w/o ICP loss" ablation)
+    icp_keypoints: int = 150  # detections per frame the ICP correspondences come from
+    # correspondence of a projected previous keypoint: the current keypoint of best
+    # descriptor similarity within icp_radius px (0 = simply the nearest one); pairs
+    # farther apart than icp_max_px are outliers
+    icp_radius: float = 24.0
+    icp_max_px: float = 24.0
+    icp_trim: float = 0.5  # fraction of ICP pairs kept (smallest errors); 1 = all
+    # keypoint mode: start from the ICP term's closed-form minimiser (RANSAC rigid fit of the
+    # matched keypoints' 3-D points) instead of the constant-velocity guess when at least
+    # init_min_inliers pairs agree within init_threshold metres
+    init_from_keypoints: bool = True
+    init_method: str = "pnp"  # "pnp": 3-D -> 2-D (OpenCV RANSAC PnP); "rigid": 3-D -> 3-D
+    init_min_inliers: int = 15
+    init_threshold: float = 0.03  # metres (rigid)
+    init_px: float = 3.0  # reprojection inlier threshold (pnp)
+    # descriptor check of each ICP pair: cosine of the two descriptors must reach this
+    # (-1 = no check)
+    icp_min_similarity: float = 0.3
+
+
+@dataclass
+class RefineConfig:
+    """NeRF-based self-supervised refinement of the keypoint net (Sec. III-D), keypoint mode."""
+
+    enabled: bool = True
+    every: int = 2  # refine on every k-th keyframe
+    views: int = 2  # virtual views rendered per refinement
+    steps: int = 3  # detector updates per refinement
+    lr: float = 3e-4
+    rot_deg: float = 5.0  # perturbation of the virtual views
+    trans_m: float = 0.05
+    # virtual views are rendered at this fraction of the frame size and upsampled: a full
+    # 320x240 render costs seconds on a CPU
+    scale: float = 0.5
 
 
 @dataclass
@@ -91,6 +145,8 @@ class MappingConfig:
     n_pixels: int = 512
     window: int = 0  # active keyframes; 0 = per-dataset value of WINDOW
     keyframe_every: int = 5
+    # fraction of each batch's rays taken from the current frame (0 = uniform over the window)
+    current_ratio: float = 0.0
     # stage split of each mapping call: mid only, then mid + fine, then everything (Sec. III-E)
     mid_ratio: float = 0.4
     fine_ratio: float = 0.6
@@ -148,6 +204,7 @@ class SLAMConfig:
     render: RenderConfig = dc_field(default_factory=RenderConfig)
     prior: PriorConfig = dc_field(default_factory=PriorConfig)
     tracking: TrackingConfig = dc_field(default_factory=TrackingConfig)
+    refine: RefineConfig = dc_field(default_factory=RefineConfig)
     mapping: MappingConfig = dc_field(default_factory=MappingConfig)
     mesh: MeshConfig = dc_field(default_factory=MeshConfig)
     output: OutputConfig = dc_field(default_factory=OutputConfig)
@@ -214,6 +271,35 @@ class SLAMConfig:
         _check_range("tracking.max_translation", t.max_translation, 0, 100, lo_open=True)
         _check_range("tracking.max_rotation_deg", t.max_rotation_deg, 0, 180, lo_open=True)
         _check_range("tracking.min_valid_pixels", t.min_valid_pixels, 1, 1_000_000)
+        _check_range("tracking.lr_decay", t.lr_decay, 0, 1, lo_open=True)
+        _check_choice("tracking.selector", t.selector, ("random", "keypoints"))
+        _check_range("tracking.n_keypoints", t.n_keypoints, 1, 100_000)
+        _check_range("tracking.min_keypoints", t.min_keypoints, 0, t.n_keypoints)
+        _check_range("tracking.keypoint_threshold", t.keypoint_threshold, 0, 1)
+        _check_range("tracking.keypoint_nms", t.keypoint_nms, 0, 100)
+        _check_range("tracking.patch_size", t.patch_size, 1, 15)
+        if t.patch_size % 2 == 0:
+            raise ConfigError("tracking.patch_size", f"must be odd, got {t.patch_size}")
+        _check_range("tracking.depth_weight", t.depth_weight, 0, 100)
+        _check_range("tracking.icp_weight", t.icp_weight, 0, 100)
+        _check_range("tracking.icp_keypoints", t.icp_keypoints, 1, 100_000)
+        _check_range("tracking.icp_max_px", t.icp_max_px, 0, 10_000, lo_open=True)
+        _check_range("tracking.icp_radius", t.icp_radius, 0, 10_000)
+        _check_range("tracking.icp_trim", t.icp_trim, 0, 1, lo_open=True)
+        _check_range("tracking.init_min_inliers", t.init_min_inliers, 3, 100_000)
+        _check_choice("tracking.init_method", t.init_method, ("pnp", "rigid"))
+        _check_range("tracking.init_px", t.init_px, 0, 1000, lo_open=True)
+        _check_range("tracking.init_threshold", t.init_threshold, 0, 10, lo_open=True)
+        _check_range("tracking.lr_trans_ratio", t.lr_trans_ratio, 0, 100, lo_open=True)
+        _check_range("tracking.icp_min_similarity", t.icp_min_similarity, -1, 1)
+        f = self.refine
+        _check_range("refine.every", f.every, 1, 10_000)
+        _check_range("refine.views", f.views, 1, 100)
+        _check_range("refine.steps", f.steps, 0, 10_000)
+        _check_range("refine.lr", f.lr, 0, 1)
+        _check_range("refine.rot_deg", f.rot_deg, 0, 90)
+        _check_range("refine.trans_m", f.trans_m, 0, 10)
+        _check_range("refine.scale", f.scale, 0, 1, lo_open=True)
         m = self.mapping
         _check_range("mapping.every", m.every, 1, 10_000)
         _check_range("mapping.iters", m.iters, 1, 100_000)
@@ -221,6 +307,7 @@ class SLAMConfig:
         _check_range("mapping.n_pixels", m.n_pixels, 1, 10_000_000)
         _check_range("mapping.window", m.window, 0, 1000)
         _check_range("mapping.keyframe_every", m.keyframe_every, 1, 10_000)
+        _check_range("mapping.current_ratio", m.current_ratio, 0, 1)
         _check_range("mapping.mid_ratio", m.mid_ratio, 0, 1)
         _check_range("mapping.fine_ratio", m.fine_ratio, m.mid_ratio, 1)
         for name in ("lr_mid", "lr_mid_joint", "lr_fine", "lr_coarse", "lr_color", "lr_decoder"):

@@ -34,18 +34,28 @@ class RayBatch:
     color: torch.Tensor
 
 
-def sample_window_rays(window: list[Keyframe], n: int, generator=None) -> RayBatch:
+def sample_window_rays(window: list[Keyframe], n: int, generator=None,
+                       current_ratio: float = 0.0) -> RayBatch:
     """``n`` rays drawn uniformly among all valid-depth pixels of the window (with replacement).
 
     Uniform over pixels, not over frames: a keyframe that saw more surface gets more rays.
+    ``current_ratio`` of them are reserved for the last frame of the window (the current
+    one): a camera that turns fast sees much new surface per mapping call, and a uniform
+    draw over ten keyframes leaves it a tenth of the rays.
     """
     counts = torch.tensor([kf.n_valid for kf in window])
     if int(counts.sum()) == 0:
         raise ValueError("mapping window has no pixel with valid depth")
+    n_cur = int(round(n * current_ratio)) if counts[-1] > 0 else 0
     cum = torch.cumsum(counts, 0)
-    g = torch.randint(int(cum[-1]), (n,), generator=generator)
+    g = torch.randint(int(cum[-1]), (n - n_cur,), generator=generator)
     which = torch.searchsorted(cum, g, right=True)
     offset = g - (cum[which] - counts[which])
+    if n_cur:
+        last = len(window) - 1
+        which = torch.cat([which, torch.full((n_cur,), last, dtype=which.dtype)])
+        offset = torch.cat([offset, torch.randint(int(counts[-1]), (n_cur,),
+                                                  generator=generator)])
     device = window[0].depth.device
     o_all, d_all, dep, std, col = [], [], [], [], []
     for k in torch.unique(which).tolist():
@@ -204,7 +214,7 @@ class Mapper:
             stage = stage_of(it, iters, m.mid_ratio, m.fine_ratio)
             for group in opt.param_groups:
                 group["lr"] = lrs[stage].get(group["name"], 0.0)
-            rays = sample_window_rays(window, m.n_pixels, self.gen_cpu)
+            rays = sample_window_rays(window, m.n_pixels, self.gen_cpu, m.current_ratio)
             loss, parts = self.loss(rays, stage)
             opt.zero_grad(set_to_none=True)
             if not torch.isfinite(loss):

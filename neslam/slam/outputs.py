@@ -6,6 +6,8 @@ Layout of ``OUT``::
     trajectory.txt     TUM format, rewritten (atomically) as frames are tracked
     mesh.ply           marching-cubes mesh with vertex colours, culled to seen space
     renders/           frame_XXXXX_{color,depth,std}.png for a few frames
+    priors/            frame_XXXXX_{depth,std,depth16}.png: the depth prior (D, S) of those
+                       frames (raw depth + sensor S, or the completion net's output)
     metrics.json       when ground truth exists (see :func:`compute_metrics`)
     log.txt            tracking failures, skipped frames, timings
 
@@ -50,6 +52,7 @@ class RunFolder:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.renders = self.root / "renders"
+        self.priors = self.root / "priors"  # the depth prior (D, S) of the rendered frames
         self._log_lines: list[str] = []
 
     @property
@@ -87,6 +90,27 @@ class RunFolder:
             "color": rgb,
             "depth": colorize(depth, 0.0, max_depth, valid),
             "std": colorize(std, 0.0, max(std_max, 1e-3), valid, cv2.COLORMAP_INFERNO),
+        }
+        paths = []
+        for kind, img in images.items():
+            p = Path(f"{stem}_{kind}.png")
+            atomic_write_bytes(p, encode_png(np.ascontiguousarray(img)))
+            paths.append(p)
+        return paths
+
+    def write_prior(self, index: int, depth: np.ndarray, std: np.ndarray,
+                    max_depth: float) -> list[Path]:
+        """The depth prior (D, S) ``(H, W)`` metres of a frame -> ``priors/``: colour-mapped
+        D and S, and D as a 16-bit TUM-scale PNG (value / 5000 = metres, 0 = none)."""
+        self.priors.mkdir(parents=True, exist_ok=True)
+        stem = self.priors / f"frame_{index:05d}"
+        valid = np.isfinite(depth) & (depth > 0)
+        std_max = float(np.percentile(std[valid], 95)) if valid.any() else 1.0
+        d16 = np.clip(np.where(valid, depth, 0) * 5000.0 + 0.5, 0, 65535).astype(np.uint16)
+        images = {
+            "depth": colorize(depth, 0.0, max_depth, valid),
+            "std": colorize(std, 0.0, max(std_max, 1e-3), valid, cv2.COLORMAP_INFERNO),
+            "depth16": d16,
         }
         paths = []
         for kind, img in images.items():
@@ -184,7 +208,10 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         "failures": len(st.failures),
         "failed_frames": [[i, r] for i, r in st.failures],
         "lr": cfg.tracking_lr(),
+        "selector": cfg.tracking.selector,
     }
+    if getattr(slam, "keypoints", None) is not None:
+        metrics["tracking"]["keypoints"] = slam.keypoints.summary()
     metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
                           "window": cfg.window()}
     mesh = trimesh.Trimesh()
@@ -212,6 +239,8 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
                          n_surface=cfg.output.render_surface)
         color, depth, std = (r[k].cpu().numpy() for k in ("color", "depth", "std"))
         out.write_render(i, color, depth, std, max_depth=cfg.render.far)
+        out.write_prior(i, torch.as_tensor(D).cpu().numpy(), torch.as_tensor(S).cpu().numpy(),
+                        max_depth=cfg.render.far)
         clean_ref = frame.depth_clean is not None
         ref = frame.depth_clean if clean_ref else frame.depth
         renders.append({"color": color, "depth": depth, "ref_color": frame.color,

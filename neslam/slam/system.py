@@ -85,6 +85,7 @@ class NeSLAM:
         self.pixel_selector = pixel_selector or RandomPixelSelector(cfg.seed, cfg.tracking.edge)
         self.field = None
         self.out: RunFolder | None = None
+        self.keypoints = None  # KeypointFrontend in keypoint-tracking mode
 
     # --- set-up ------------------------------------------------------------------------------
     def _make_field(self, points_w: torch.Tensor, pose: torch.Tensor):
@@ -147,10 +148,24 @@ class NeSLAM:
         else:
             self.state.mapped += 1
 
-    def _track(self, frame: RGBDFrame, kf: Keyframe, guess: torch.Tensor) -> torch.Tensor:
+    def _track(self, frame: RGBDFrame, kf: Keyframe, guess: torch.Tensor,
+               det=None) -> torch.Tensor:
         fld = self._track_field if self.cfg.mode == "parallel" else self.field
+        kps = icp = None
+        if det is not None:
+            if self.cfg.tracking.init_from_keypoints:
+                K = frame.intrinsics.matrix_tensor(self.device)
+                init, n_inl = self.keypoints.initial_guess(det, guess, K)
+                if init is not None:
+                    guess = init
+                else:
+                    self.keypoints.init_failures.append(frame.index)
+            kps, icp = self.keypoints.target_parts(det, frame.index)
+            if kps is None:
+                self._note(f"frame {frame.index}: {det.track_uv.shape[0]} keypoints with depth "
+                           f"(< {self.cfg.tracking.min_keypoints}); random pixels used")
         target = TrackTarget(kf.color, kf.depth, kf.std,
-                             frame.intrinsics.matrix_tensor(self.device))
+                             frame.intrinsics.matrix_tensor(self.device), kps, icp)
         res = self.tracker.track(fld, target, guess.float(),
                                  lambda n: self.pixel_selector(frame, n))
         if not res.ok:
@@ -180,6 +195,10 @@ class NeSLAM:
         self._cond = threading.Condition(self._lock)
         self._gen_kf = torch.Generator().manual_seed(cfg.seed + 3)
         self.tracker = Tracker(cfg, cfg.tracking_lr(), cfg.seed, self.device)
+        if cfg.tracking.selector == "keypoints" and not cfg.mapping_only:
+            from neslam.slam.keypoint_tracking import KeypointFrontend
+
+            self.keypoints = KeypointFrontend(cfg, self.device)
         t_start = time.perf_counter()
         self._frames(dataset, gt)
         wall = time.perf_counter() - t_start
@@ -200,6 +219,7 @@ class NeSLAM:
                 if pose is None:
                     continue
                 kf = self._prepare(frame, pose)
+                det = self.keypoints.detect(kf.color, kf.depth) if self.keypoints else None
                 if not st.poses and self.field is None:
                     self.field = self._make_field(frame_points(kf, 4096, self._gen_kf), kf.pose)
                     self.mapper = Mapper(self.field, cfg, cfg.seed)
@@ -211,12 +231,19 @@ class NeSLAM:
                     if st.mapped == 0:
                         pose = guess  # nothing mapped yet: nothing to track against
                     else:
-                        pose = self._track(frame, kf, guess)
+                        pose = self._track(frame, kf, guess, det)
                     kf.pose = pose.to(self.device).float()
+                if det is not None:
+                    self.keypoints.remember(det, kf.pose)
                 st.stamps.append(float(frame.timestamp))
                 st.poses.append(pose.double().cpu())
                 st.indices.append(i)
+                n_kf = len(st.keyframes)
                 self._schedule(kf, jobs)
+                if self.keypoints is not None and len(st.keyframes) > n_kf:
+                    # in the tracking thread: the net it refines is the one tracking uses
+                    fld = self._track_field if cfg.mode == "parallel" else self.field
+                    self.keypoints.maybe_refine(kf, fld)
                 if cfg.mode == "parallel" and worker is None:
                     worker = threading.Thread(target=self._worker, args=(jobs, worker_error),
                                               name="neslam-mapper", daemon=True)

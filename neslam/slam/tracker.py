@@ -1,9 +1,16 @@
 """Tracking: the pose of one frame against the current map.
 
 The pose starts from a constant-velocity guess and is refined with Adam on a right se(3)
-increment (:class:`neslam.geometry.PoseParameter`) under the paper's tracking loss,
-``L_D_v + lambda_1 L_c`` (Sec. III-E), on pixels from the pixel-selector hook. The map is only
-read: gradients are taken w.r.t. the pose alone, so a mapper thread's ``.grad`` is untouched.
+increment (:class:`neslam.geometry.PoseParameter`). Two losses (Sec. III-E):
+
+* random pixels (NICE-SLAM's tracker, the core's baseline): ``L_D_v + lambda_1 L_c`` on
+  pixels from the pixel-selector hook, redrawn every iteration;
+* keypoints (NeSLAM): the frame's keypoints, each with a 3x3 patch, under
+  ``L_p_D_v + lambda_pD L_p_D + lambda_1 L_p_c + lambda_2 L_ICP``, where L_ICP moves the
+  previous frame's keypoints into this frame with the pose being optimised.
+
+The map is only read: gradients are taken w.r.t. the pose alone, so a mapper thread's
+``.grad`` is untouched.
 
 A frame fails to track when the loss turns non-finite, ends ``max_loss_ratio`` above where it
 started, or the pose jumps implausibly far from the guess; the guess is then kept (logged and
@@ -28,6 +35,40 @@ from neslam.geometry import (
 )
 from neslam.render import render_rays, sample_along_rays
 from neslam.render.losses import color_l1, uncertainty_depth_loss
+
+
+def patch_offsets(size: int, device=None) -> torch.Tensor:
+    """Pixel offsets ``(size * size, 2)`` of a square patch centred on 0, centre first."""
+    r = size // 2
+    dv, du = torch.meshgrid(torch.arange(-r, r + 1.0, device=device),
+                            torch.arange(-r, r + 1.0, device=device), indexing="ij")
+    off = torch.stack([du, dv], -1).reshape(-1, 2)
+    centre = off.abs().sum(-1) == 0
+    return torch.cat([off[centre], off[~centre]])
+
+
+def expand_patches(uv: torch.Tensor, size: int, width: int, height: int) -> torch.Tensor:
+    """Pixels ``(N * size^2, 2)`` of the ``size x size`` patch around each of ``uv (N, 2)``,
+    clamped to the image (patches are contiguous per keypoint)."""
+    off = patch_offsets(size, uv.device).to(uv.dtype)
+    px = uv.round()[:, None, :] + off[None]
+    px[..., 0] = px[..., 0].clamp(0, width - 1)
+    px[..., 1] = px[..., 1].clamp(0, height - 1)
+    return px.reshape(-1, 2)
+
+
+@dataclass
+class KeypointTerm:
+    """What the ICP term needs: the previous frame's keypoints ``uv (N, 2)`` with their depth
+    ``(N,)``, descriptors ``(N, D)`` and camera-to-world pose ``(4, 4)``, and this frame's
+    detections ``cur_uv (M, 2)`` / ``cur_desc (M, D)``."""
+
+    prev_uv: torch.Tensor
+    prev_depth: torch.Tensor
+    prev_desc: torch.Tensor
+    prev_pose: torch.Tensor
+    cur_uv: torch.Tensor
+    cur_desc: torch.Tensor
 
 
 def constant_velocity(T_prev: torch.Tensor, T_prev2: torch.Tensor | None) -> torch.Tensor:
@@ -62,6 +103,9 @@ class TrackTarget:
     depth: torch.Tensor
     std: torch.Tensor
     K: torch.Tensor  # (3, 3)
+    # keypoint mode: fixed tracking pixels (N, 2) (patch centres) and the ICP inputs
+    keypoints: torch.Tensor | None = None
+    icp: KeypointTerm | None = None
 
 
 def gather(img: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
@@ -86,43 +130,87 @@ class Tracker:
     def ms_per_iter(self) -> float:
         return 1000.0 * self.total_seconds / max(self.total_iters, 1)
 
-    def loss(self, field, target: TrackTarget, uv: torch.Tensor, T_wc: torch.Tensor):
-        """Tracking loss ``()`` of pose ``T_wc (4, 4)`` on pixels ``uv (N, 2)``."""
+    def _render(self, field, target: TrackTarget, uv: torch.Tensor, T_wc: torch.Tensor):
         r, t_cfg = self.cfg.render, self.cfg.tracking
         o, d = pixel_rays(uv[None], target.K, T_wc[None])
-        o, d = o[0], d[0]
         D, S = gather(target.depth, uv), gather(target.std, uv)
-        C = gather(target.color, uv)
-        n = uv.shape[0]
-        near = torch.full((n,), r.near, device=uv.device)
+        near = torch.full((uv.shape[0],), r.near, device=uv.device)
         t = sample_along_rays(near, torch.full_like(near, r.far), t_cfg.n_strat, t_cfg.n_surface,
                               prior_depth=D, prior_std=torch.clamp(S, min=r.surface_std_min),
                               generator=self.gen_dev, perturb=True)
-        out = render_rays(field, o, d, t, "color")
-        loss = t_cfg.color_weight * color_l1(out["color"], C)
+        return render_rays(field, o[0], d[0], t, "color"), D
+
+    def _inliers(self, out: dict, D: torch.Tensor) -> torch.Tensor | None:
+        """Valid-depth pixels without gross residuals, or None when too few have depth."""
         valid = D > 0
-        if int(valid.sum()) >= t_cfg.min_valid_pixels:
-            # NICE-SLAM's outlier rejection: residuals far above the median are occlusions or
-            # unmapped surface, not pose error.
-            res = (out["depth"].detach() - D).abs()
-            valid &= res < 10 * res[valid].median() + 1e-6
+        if int(valid.sum()) < self.cfg.tracking.min_valid_pixels:
+            return None
+        # NICE-SLAM's outlier rejection: residuals far above the median are occlusions or
+        # unmapped surface, not pose error.
+        res = (out["depth"].detach() - D).abs()
+        return valid & (res < 10 * res[valid].median() + 1e-6)
+
+    def loss(self, field, target: TrackTarget, uv: torch.Tensor, T_wc: torch.Tensor):
+        """Tracking loss ``()`` of pose ``T_wc (4, 4)`` on pixels ``uv (N, 2)``.
+
+        Random mode: ``L_D_v + lambda_1 L_c``. Keypoint mode (``target.keypoints`` set):
+        ``uv`` are patch pixels and the loss is the patch-wise one plus ``lambda_2 L_ICP``.
+        """
+        t_cfg = self.cfg.tracking
+        out, D = self._render(field, target, uv, T_wc)
+        C = gather(target.color, uv)
+        loss = t_cfg.color_weight * color_l1(out["color"], C)
+        keep = self._inliers(out, D)
+        if keep is not None:
             loss = loss + uncertainty_depth_loss(
-                D[valid], out["depth_coarse"][valid], out["var_coarse"][valid],
-                out["depth"][valid], out["var"][valid],
+                D[keep], out["depth_coarse"][keep], out["var_coarse"][keep],
+                out["depth"][keep], out["var"][keep],
             )
+            if target.keypoints is not None and t_cfg.depth_weight > 0:
+                loss = loss + t_cfg.depth_weight * (out["depth"][keep] - D[keep]).abs().mean()
+        if target.icp is not None and t_cfg.icp_weight > 0:
+            loss = loss + t_cfg.icp_weight * self.icp_loss(target, T_wc)
         return loss
+
+    def icp_loss(self, target: TrackTarget, T_wc: torch.Tensor) -> torch.Tensor:
+        """L_ICP (pixels) of the previous keypoints moved by ``T_wc`` into this frame."""
+        from neslam.nets.keypoint_matching import keypoint_icp_loss
+
+        c, k = self.cfg.tracking, target.icp
+        T_cur_prev = pose_inverse(T_wc) @ k.prev_pose.to(T_wc)
+        sim = c.icp_min_similarity if c.icp_min_similarity > -1 else None
+        return keypoint_icp_loss(k.prev_uv, k.prev_depth, k.cur_uv, T_cur_prev, target.K,
+                                 max_px=c.icp_max_px, desc_prev=k.prev_desc,
+                                 desc_cur=k.cur_desc, min_similarity=sim,
+                                 radius=c.icp_radius if c.icp_radius > 0 else None,
+                                 trim=c.icp_trim if c.icp_trim < 1 else None)
+
+    def pixels(self, target: TrackTarget, select, n: int) -> torch.Tensor:
+        """Tracking pixels of one iteration: keypoint patches, or ``select(n)``."""
+        c = self.cfg.tracking
+        if target.keypoints is None:
+            return select(n)
+        if not c.patch_loss or c.patch_size == 1:
+            return target.keypoints
+        H, W = target.depth.shape
+        return expand_patches(target.keypoints, c.patch_size, W, H)
 
     def track(self, field, target: TrackTarget, guess: torch.Tensor, select) -> TrackResult:
         """Optimise the pose from ``guess (4, 4)``; ``select(n) -> uv (n, 2)`` picks pixels."""
         c = self.cfg.tracking
         t0 = time.perf_counter()
-        param = PoseParameter(guess.detach().clone())
+        r = c.lr_trans_ratio
+        param = PoseParameter(guess.detach().clone(), scale=[r, r, r, 1.0, 1.0, 1.0])
         opt = torch.optim.Adam([param.delta], lr=self.lr, betas=(0.9, 0.999))
         first = last = math.nan
         reason = "ok"
         it = 0
         for it in range(c.iters):
-            uv = select(c.n_pixels).to(guess.device)
+            # geometric decay from lr to lr * lr_decay over the iterations
+            frac = it / max(c.iters - 1, 1)
+            for group in opt.param_groups:
+                group["lr"] = self.lr * c.lr_decay ** frac
+            uv = self.pixels(target, select, c.n_pixels).to(guess.device)
             loss = self.loss(field, target, uv, param()[0])
             value = float(loss.detach())
             if not math.isfinite(value):

@@ -124,3 +124,17 @@ def test_orthonormalize_projects_onto_se3():
     assert is_valid_pose(fixed, atol=1e-9).all()
     assert torch.allclose(fixed, T, atol=5e-3)
     assert torch.allclose(orthonormalize(T), T, atol=1e-10)  # a rigid pose is a fixed point
+
+
+def test_pose_parameter_scale_sets_each_coordinates_step():
+    p = PoseParameter(torch.eye(4, dtype=torch.float64), scale=[0.1, 0.1, 0.1, 1, 1, 1])
+    with torch.no_grad():
+        p.delta[:] = torch.tensor([[1.0, 0, 0, 0, 0, 0]], dtype=torch.float64)
+    t = p()[0, :3, 3].detach()
+    torch.testing.assert_close(t, torch.tensor([0.1, 0, 0], dtype=torch.float64))
+    with torch.no_grad():
+        p.delta[:] = torch.tensor([[0, 0, 0, 0, 0, 0.2]], dtype=torch.float64)
+    R = p()[0, :3, :3].detach()
+    assert abs(float(torch.atan2(R[1, 0], R[0, 0])) - 0.2) < 1e-9
+    with pytest.raises(ShapeError):
+        PoseParameter(torch.eye(4), scale=[1, 1, 1])

@@ -60,6 +60,16 @@ def test_run_folder_has_all_outputs(seq_run):
     pngs = sorted(p.name for p in (out / "renders").glob("*.png"))
     assert len(pngs) == 3 and {p.split("_")[-1] for p in pngs} == {"color.png", "depth.png",
                                                                     "std.png"}
+    priors = sorted(p.name for p in (out / "priors").glob("*.png"))
+    assert {p.split("_")[-1] for p in priors} == {"depth.png", "std.png", "depth16.png"}
+    import cv2
+
+    d16 = cv2.imread(str(out / "priors" / priors[0].replace(priors[0].split("_")[-1],
+                                                            "depth16.png")), -1)
+    i = int(priors[0].split("_")[1])
+    raw = ds[i].depth
+    assert d16.dtype == np.uint16 and d16.shape == raw.shape
+    np.testing.assert_allclose(d16 / 5000.0, np.where(raw > 0, raw, 0), atol=2e-4)
     on_disk = json.loads((out / "metrics.json").read_text())
     assert on_disk["errors"] == {}
     for key in ("ate_rmse_cm", "static_ate_cm"):

@@ -1,0 +1,196 @@
+"""Keypoint tracking: patches, the ICP term through the geometry layer, the front end, a run."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from neslam.data import open_dataset, read_tum_trajectory
+from neslam.errors import ConfigError
+from neslam.geometry import pose_inverse, project, se3_log, transform_points, unproject
+from neslam.slam import NeSLAM
+from neslam.slam.config import load_config
+from neslam.slam.keypoint_tracking import KeypointFrontend
+from neslam.slam.tracker import (
+    KeypointTerm,
+    Tracker,
+    TrackTarget,
+    expand_patches,
+    patch_offsets,
+    perturb_pose,
+)
+
+K = torch.tensor([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
+
+
+def test_patch_offsets_cover_the_square_centre_first():
+    off = patch_offsets(3)
+    assert off.shape == (9, 2) and torch.equal(off[0], torch.zeros(2))
+    assert {tuple(o) for o in off.long().tolist()} == {(u, v) for u in (-1, 0, 1)
+                                                       for v in (-1, 0, 1)}
+
+
+def test_expand_patches_clamps_to_the_image():
+    uv = torch.tensor([[0.0, 0.0], [10.2, 5.7]])
+    px = expand_patches(uv, 3, width=20, height=8)
+    assert px.shape == (18, 2)
+    assert px[:, 0].min() >= 0 and px[:, 0].max() <= 19 and px[:, 1].max() <= 7
+    torch.testing.assert_close(px[9], torch.tensor([10.0, 6.0]))  # centre, rounded
+    assert torch.equal(px[9:].round(), px[9:])
+
+
+def scene(n=60, seed=0):
+    """Keypoints of a previous view (identity pose) with depth, and a true current pose."""
+    g = torch.Generator().manual_seed(seed)
+    uv = torch.rand(n, 2, generator=g) * torch.tensor([70.0, 50.0]) + 5
+    depth = 1.0 + torch.rand(n, generator=g)
+    T_true = perturb_pose(torch.eye(4), [0.03, -0.02, 0.01, 0.02, -0.01, 0.015])
+    pts = unproject(uv, depth[:, None], K)
+    cur_uv = project(transform_points(pose_inverse(T_true), pts), K)
+    return uv, depth, T_true, cur_uv
+
+
+def icp_target(uv, depth, cur_uv, desc_prev=None, desc_cur=None):
+    # distinct descriptors, equal for the two views of one point
+    d = torch.nn.functional.normalize(torch.randn(len(uv), 16, generator=torch.Generator()
+                                                  .manual_seed(5)), dim=1)
+    term = KeypointTerm(uv, depth, d if desc_prev is None else desc_prev, torch.eye(4),
+                        cur_uv, d[: len(cur_uv)] if desc_cur is None else desc_cur)
+    z = torch.zeros(60, 80)
+    return TrackTarget(torch.zeros(60, 80, 3), z, z, K, keypoints=uv, icp=term)
+
+
+def test_icp_term_is_zero_at_truth_and_pulls_the_pose_there():
+    uv, depth, T_true, cur_uv = scene()
+    tracker = Tracker(load_config(None, ["tracking.icp_max_px=50"]), lr=1e-2)
+    tgt = icp_target(uv, depth, cur_uv)
+    assert float(tracker.icp_loss(tgt, T_true)) < 1e-3
+    # Adam on L_ICP alone, from a perturbed start: the pose error shrinks several-fold
+    from neslam.geometry import PoseParameter
+
+    start = perturb_pose(T_true, [0.01, 0.01, -0.01, -0.01, 0.01, 0.005])
+    p = PoseParameter(start.clone())
+    opt = torch.optim.Adam([p.delta], lr=2e-3)
+    for _ in range(150):
+        opt.zero_grad()
+        tracker.icp_loss(tgt, p()[0]).backward()
+        opt.step()
+
+    def err(T):
+        xi = se3_log((pose_inverse(T_true) @ T)[None].double())[0]
+        return float(xi[:3].norm()), math.degrees(float(xi[3:].norm()))
+
+    (t0, r0), (t1, r1) = err(start), err(p()[0].detach())
+    assert t1 < 0.3 * t0 and r1 < 0.3 * r0, (t0, t1, r0, r1)
+
+
+def test_icp_gradient_matches_finite_differences():
+    uv, depth, T_true, cur_uv = scene(seed=1)
+    tracker = Tracker(load_config(None, ["tracking.icp_max_px=50"]), lr=1e-2)
+    tgt = icp_target(uv, depth, cur_uv)
+    from neslam.geometry import se3_exp
+
+    base = perturb_pose(T_true, [0.005, 0, 0.004, 0.003, 0, -0.002]).double()
+    tgt.K = K.double()
+    xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    f = lambda x: tracker.icp_loss(tgt, base @ se3_exp(x[None])[0])  # noqa: E731
+    (g,) = torch.autograd.grad(f(xi), xi)
+    eps = 1e-6
+    fd = torch.stack([(f(eps * e) - f(-eps * e)) / (2 * eps) for e in torch.eye(6).double()])
+    torch.testing.assert_close(g, fd.detach(), atol=1e-3, rtol=1e-3)
+
+
+def test_icp_radius_match_prefers_the_descriptor_over_the_nearest_pixel():
+    from neslam.nets.keypoint_matching import keypoint_icp_loss
+
+    prev = torch.tensor([[40.0, 30.0]])
+    cur = torch.tensor([[42.0, 30.0], [50.0, 30.0]])  # nearest is the wrong one
+    dp = torch.tensor([[0.0, 1.0]])
+    dc = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+    args = (prev, torch.tensor([1.0]), cur, torch.eye(4), K)
+    assert float(keypoint_icp_loss(*args)) == pytest.approx(2.0)
+    assert float(keypoint_icp_loss(*args, desc_prev=dp, desc_cur=dc, radius=20)) == \
+        pytest.approx(10.0)
+    # within 5 px only the dissimilar one: the descriptor check rejects the pair
+    assert float(keypoint_icp_loss(*args, desc_prev=dp, desc_cur=dc, radius=5,
+                                   min_similarity=0.5)) == 0.0
+
+
+def test_icp_descriptor_check_drops_disagreeing_pairs():
+    uv, depth, T_true, cur_uv = scene()
+    cfg = load_config(None, ["tracking.icp_max_px=50", "tracking.icp_min_similarity=0.5"])
+    tracker = Tracker(cfg, lr=1e-2)
+    a = torch.tensor([[1.0, 0, 0, 0]]).repeat(len(uv), 1)
+    b = torch.tensor([[0.0, 1, 0, 0]]).repeat(len(uv), 1)
+    off = perturb_pose(T_true, [0.01, 0, 0, 0, 0, 0])
+    agree = float(tracker.icp_loss(icp_target(uv, depth, cur_uv, a, a), off))
+    disagree = float(tracker.icp_loss(icp_target(uv, depth, cur_uv, a, b), off))
+    assert agree > 0.1 and disagree == 0.0
+
+
+@pytest.mark.parametrize("key,value", [("tracking.selector", "sift"),
+                                       ("tracking.patch_size", 4),
+                                       ("tracking.lr_decay", 0.0),
+                                       ("refine.scale", 1.5),
+                                       ("tracking.min_keypoints", 1000)])
+def test_bad_keypoint_config_names_the_field(key, value):
+    with pytest.raises(ConfigError, match=key):
+        load_config(None, [f"{key}={value}"])
+
+
+def test_frontend_detects_with_depth_and_falls_back_without_texture(tiny_room):
+    cfg = load_config(None, ["tracking.n_keypoints=20", "tracking.min_keypoints=5"])
+    fe = KeypointFrontend(cfg)
+    frame = open_dataset(tiny_room)[0]
+    color = torch.from_numpy(frame.color).float()
+    depth = torch.from_numpy(frame.depth).float()
+    det = fe.detect(color, depth)
+    assert 0 < det.track_uv.shape[0] <= 20
+    d_at = depth[det.track_uv[:, 1].long(), det.track_uv[:, 0].long()]
+    assert (d_at > 0).all()
+    kps, icp = fe.target_parts(det, 0)
+    assert kps is not None and icp is None  # no previous frame yet
+    fe.remember(det, torch.eye(4))
+    flat = fe.detect(torch.full_like(color, 0.5), depth)
+    kps, icp = fe.target_parts(flat, 1)
+    assert kps is None and fe.fallbacks == [1]
+
+
+@pytest.fixture(scope="module")
+def kp_run(tiny_room, fast_cfg, tmp_path_factory):
+    out = tmp_path_factory.mktemp("kp") / "run"
+    ds = open_dataset(tiny_room, max_frames=5)
+    cfg = fast_cfg("tracking.selector=keypoints", "tracking.n_keypoints=16",
+                   "tracking.min_keypoints=4", "refine.every=1", "refine.views=1",
+                   "refine.steps=1", "output.mesh=false", "output.n_renders=0")
+    return out, NeSLAM(cfg).run(ds, out), ds, cfg
+
+
+def test_keypoint_run_tracks_refines_and_reports(kp_run):
+    out, metrics, ds, _ = kp_run
+    _, poses = read_tum_trajectory(out / "trajectory.txt")
+    assert len(poses) == len(ds) and np.isfinite(poses).all()
+    kp = json.loads((out / "metrics.json").read_text())["tracking"]["keypoints"]
+    assert metrics["tracking"]["selector"] == "keypoints"
+    assert kp["refinements"] >= 2 and kp["refine_s"] > 0 and kp["detect_s"] > 0
+    assert np.isfinite(kp["refine_loss_last"]).all()
+
+
+def test_keypoint_run_is_deterministic(kp_run, tmp_path):
+    out, _, ds, cfg = kp_run
+    NeSLAM(cfg).run(ds, tmp_path / "again")
+    a = read_tum_trajectory(out / "trajectory.txt")[1]
+    b = read_tum_trajectory(tmp_path / "again" / "trajectory.txt")[1]
+    np.testing.assert_array_equal(a, b)
+
+
+def test_icp_trim_keeps_the_smallest_errors():
+    from neslam.nets.keypoint_matching import keypoint_icp_loss
+
+    prev = torch.tensor([[10.0, 10.0], [30.0, 10.0], [50.0, 10.0], [70.0, 10.0]])
+    cur = prev + torch.tensor([[1.0, 0], [2.0, 0], [3.0, 0], [9.0, 0]])
+    args = (prev, torch.ones(4), cur, torch.eye(4), K)
+    assert float(keypoint_icp_loss(*args)) == pytest.approx(15 / 4)
+    assert float(keypoint_icp_loss(*args, trim=0.5)) == pytest.approx(1.5)
