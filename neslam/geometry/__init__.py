@@ -58,7 +58,8 @@ from neslam.geometry.warp import (
 __all__ = [
     "Intrinsics", "PRESETS", "PoseParameter", "apply_similarity", "backproject_depth",
     "compose", "convert_camera_convention", "depth_consistency", "depth_to_world_points",
-    "horn", "ransac_rigid", "in_frustum", "is_valid_pose", "look_at", "make_intersector", "make_pose",
+    "horn", "ransac_rigid", "in_frustum", "is_valid_pose", "look_at", "make_intersector",
+    "make_pose",
     "matrix_to_quat_xyzw", "matrix_to_tum", "orthonormalize", "pixel_grid", "pixel_rays",
     "pose_inverse",
     "preset", "project", "quat_xyzw_to_matrix", "ray_directions", "relative_pose",
