@@ -54,14 +54,14 @@ tracking:
   icp_trim: 0.5
   icp_min_similarity: 0.3
   init_from_keypoints: true
-  init_method: pnp
+  init_method: rigid
   init_min_inliers: 15
-  init_threshold: 0.03
+  init_threshold: 0.02
   init_px: 3.0
 refine:
   enabled: true
-  every: 2
-  views: 2
+  every: 3
+  views: 1
   steps: 3
   lr: 0.0003
   rot_deg: 5.0

@@ -43,6 +43,10 @@ class FieldConfig:
     truncation: float = 0.3
     occupancy_empty_logit: float = -20.0
     grid_init_std: float = 0.01
+    # start unobserved space as free space (NeuralField.init_free_space) instead of the faint
+    # fog zero features decode to. Off: measured worse, mapping-only 40 frames at 320x240,
+    # Depth L1 16.3 -> 20.6 cm on tum_fr1_rpy_200 and 2.3 -> 3.4 cm on the synthetic room
+    free_space_init: bool = False
     margin: float = 0.5
     max_extent: float = 100.0
     seed: int = 0

@@ -184,6 +184,44 @@ class NeuralField(nn.Module):
         return blob.get("meta", {})
 
     # --- queries ---------------------------------------------------------------------------
+    def init_free_space(self, steps: int = 200, n: int = 2048) -> dict[str, float]:
+        """Fill the geometry grids with the features the (frozen) decoders read as free space.
+
+        With zero features the pretrained decoders output a faint uniform SDF (~2 cm), which
+        VolSDF renders as fog filling every unobserved ray. This finds one feature vector
+        per level (coarse/mid SDF ~ 0.9 truncation, fine residual ~ 0; below saturation of
+        the tanh head, so mapping can still carve surfaces) and adds it to every vertex:
+        unobserved space then renders empty and mapping only has to carve the surfaces.
+        Returns the mean decoded SDF per level afterwards.
+        """
+        if not self.cfg.sdf:
+            return {}
+        d, C = self.decoders, self.cfg.channels
+        dev = self._bounds.device
+        target = 0.9 * self.cfg.truncation
+        z = {k: torch.zeros(C, device=dev, requires_grad=True) for k in ("coarse", "mid", "fine")}
+        opt = torch.optim.Adam(list(z.values()), lr=0.01)
+        gen = torch.Generator().manual_seed(self.cfg.seed + 7)
+        lo, hi = self._bounds[0], self._bounds[1]
+        for _ in range(steps):
+            x = lo + torch.rand(n, 3, generator=gen).to(dev) * (hi - lo)
+            zc, zm, zf = (z[k].expand(n, C) for k in ("coarse", "mid", "fine"))
+            s_c, _ = d["coarse"](x, zc)
+            s_m, _ = d["mid"](x, zm)
+            r, _ = d["fine"](x, zm, zf)
+            loss = (s_c - target).abs().mean() + (s_m - target).abs().mean() + r.abs().mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        for p in d.parameters():  # decoders trained online must not keep these gradients
+            p.grad = None
+        for k, v in z.items():
+            self.grids[k].set_fill(v.detach())
+        with torch.no_grad():
+            x = lo + torch.rand(n, 3, generator=gen).to(dev) * (hi - lo)
+            q = self.query(x, "fine")
+        return {k: float(q[k].mean()) for k in ("sdf_coarse", "sdf_mid", "sdf")}
+
     def inside(self, x: torch.Tensor) -> torch.Tensor:
         """``(N,)`` bool: the point lies in the bounds."""
         return ((x >= self._bounds[0]) & (x <= self._bounds[1])).all(dim=-1)

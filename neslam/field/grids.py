@@ -60,11 +60,21 @@ class FeatureGrid(nn.Module):
         self.init_std = float(init_std)
         i0, dims = lattice_range(bounds, self.voxel)
         self.register_buffer("index0", torch.tensor(i0, dtype=torch.int64), persistent=True)
+        # feature of never-observed space: new vertices start at fill + noise
+        self.register_buffer("fill", torch.zeros(self.channels), persistent=True)
         self.feat = nn.Parameter(self._random((self.channels, *dims[::-1]), generator))
 
     def _random(self, shape, generator) -> torch.Tensor:
         # Drawn on the CPU so the initial map is identical on every device for one seed.
-        return (torch.randn((1, *shape), generator=generator) * self.init_std).float()
+        noise = (torch.randn((1, *shape), generator=generator) * self.init_std).float()
+        return noise + self.fill.detach().cpu().float().view(1, -1, 1, 1, 1)
+
+    @torch.no_grad()
+    def set_fill(self, fill: torch.Tensor) -> None:
+        """Make ``fill (C,)`` the feature of unobserved space, here and in future growth."""
+        delta = fill.to(self.fill) - self.fill
+        self.fill.copy_(fill.to(self.fill))
+        self.feat.add_(delta.view(1, -1, 1, 1, 1).to(self.feat))
 
     @property
     def dims(self) -> tuple[int, int, int]:

@@ -112,9 +112,12 @@ class TrackingConfig:
     # matched keypoints' 3-D points) instead of the constant-velocity guess when at least
     # init_min_inliers pairs agree within init_threshold metres
     init_from_keypoints: bool = True
-    init_method: str = "pnp"  # "pnp": 3-D -> 2-D (OpenCV RANSAC PnP); "rigid": 3-D -> 3-D
+    # "rigid": 3-D -> 3-D RANSAC + Umeyama; "pnp": 3-D -> 2-D (OpenCV RANSAC PnP). Measured
+    # from GT previous poses on tum_fr1_rpy_200 (40 pairs): rigid 0.61 cm / 0.45 deg mean
+    # error, pnp 1.53 cm / 0.81 deg (outliers up to 6.9 deg)
+    init_method: str = "rigid"
     init_min_inliers: int = 15
-    init_threshold: float = 0.03  # metres (rigid)
+    init_threshold: float = 0.02  # metres (rigid)
     init_px: float = 3.0  # reprojection inlier threshold (pnp)
     # descriptor check of each ICP pair: cosine of the two descriptors must reach this
     # (-1 = no check)
@@ -126,8 +129,8 @@ class RefineConfig:
     """NeRF-based self-supervised refinement of the keypoint net (Sec. III-D), keypoint mode."""
 
     enabled: bool = True
-    every: int = 2  # refine on every k-th keyframe
-    views: int = 2  # virtual views rendered per refinement
+    every: int = 3  # refine on every k-th keyframe
+    views: int = 1  # virtual views rendered per refinement
     steps: int = 3  # detector updates per refinement
     lr: float = 3e-4
     rot_deg: float = 5.0  # perturbation of the virtual views

@@ -108,7 +108,10 @@ class NeSLAM:
             self._note(f"WARNING {e}; geometry decoders are trained online instead")
             for p in field_.geometry_decoder_parameters():
                 p.requires_grad_(True)
-        return field_.to(self.device)
+        field_ = field_.to(self.device)
+        if fcfg.free_space_init:
+            field_.init_free_space()
+        return field_
 
     def _note(self, line: str) -> None:
         log.info(line)

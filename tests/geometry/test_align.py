@@ -49,3 +49,27 @@ def test_bad_inputs():
         umeyama(np.zeros((5, 3)), np.zeros((4, 3)))
     with pytest.raises(ShapeError, match="non-finite"):
         umeyama(np.full((5, 3), np.nan), np.zeros((5, 3)))
+
+
+def test_ransac_rigid_recovers_the_motion_despite_outliers():
+    from scipy.spatial.transform import Rotation
+
+    from neslam.geometry import ransac_rigid
+
+    rng = np.random.default_rng(3)
+    src = rng.uniform(-1, 1, (60, 3)) + [0, 0, 2]
+    R = Rotation.from_rotvec([0.05, -0.1, 0.03]).as_matrix()
+    t = np.array([0.02, -0.01, 0.03])
+    dst = src @ R.T + t + rng.normal(0, 0.002, (60, 3))
+    bad = rng.choice(60, 24, replace=False)  # 40 % wrong correspondences
+    dst[bad] = rng.uniform(-1, 1, (24, 3)) + [0, 0, 2]
+    R_est, t_est, inl = ransac_rigid(src, dst, threshold=0.01, min_inliers=10)
+    np.testing.assert_allclose(R_est, R, atol=5e-3)
+    np.testing.assert_allclose(t_est, t, atol=5e-3)
+    assert not inl[bad].any() and inl.sum() >= 34
+    # a plain Umeyama on all pairs is pulled far off by the same outliers
+    from neslam.geometry import umeyama
+
+    _, R_all, _ = umeyama(src, dst)
+    assert np.abs(R_all - R).max() > 10 * np.abs(R_est - R).max()
+    assert ransac_rigid(src[:2], dst[:2], 0.01) is None
