@@ -163,6 +163,8 @@ class NeSLAM:
                     guess = init
                 else:
                     self.keypoints.init_failures.append(frame.index)
+                    self._note(f"frame {frame.index}: keypoint initialisation failed ({n_inl} "
+                               f"matches); constant-velocity guess used")
             kps, icp = self.keypoints.target_parts(det, frame.index)
             if kps is None:
                 self._note(f"frame {frame.index}: {det.track_uv.shape[0]} keypoints with depth "

@@ -194,3 +194,46 @@ def test_icp_trim_keeps_the_smallest_errors():
     args = (prev, torch.ones(4), cur, torch.eye(4), K)
     assert float(keypoint_icp_loss(*args)) == pytest.approx(15 / 4)
     assert float(keypoint_icp_loss(*args, trim=0.5)) == pytest.approx(1.5)
+
+
+class Degraded:
+    """Frames of a dataset with one frame made textureless and one frame dropped."""
+
+    def __init__(self, base, flat: int, drop: int):
+        self.base, self.flat = base, flat
+        self.keep = [i for i in range(len(base)) if i != drop]
+        self.root = base.root
+
+    def __len__(self):
+        return len(self.keep)
+
+    def __getitem__(self, k):
+        from neslam.data.frame import RGBDFrame
+
+        f = self.base[self.keep[k]]
+        color = np.full_like(f.color, 0.5) if self.keep[k] == self.flat else f.color
+        return RGBDFrame(color, f.depth, f.intrinsics, f.pose, f.timestamp, k, f.depth_clean)
+
+    @property
+    def intrinsics(self):
+        return self.base.intrinsics
+
+    def timestamps(self):
+        return self.base.timestamps()[self.keep]
+
+    def gt_poses(self):
+        return self.base.gt_poses()[self.keep]
+
+
+def test_textureless_and_dropped_frames_fall_back_and_keep_running(tiny_room, fast_cfg,
+                                                                   tmp_path):
+    ds = Degraded(open_dataset(tiny_room, max_frames=7), flat=4, drop=2)
+    cfg = fast_cfg("tracking.selector=keypoints", "tracking.n_keypoints=16",
+                   "tracking.min_keypoints=4", "refine.enabled=false", "output.mesh=false",
+                   "output.n_renders=0")
+    m = NeSLAM(cfg).run(ds, tmp_path / "r")
+    _, poses = read_tum_trajectory(tmp_path / "r" / "trajectory.txt")
+    assert len(poses) == len(ds) and np.isfinite(poses).all()
+    kp = m["tracking"]["keypoints"]
+    assert 3 in kp["fallback_frames"]  # the flat frame (index 3 after the drop)
+    assert "random pixels used" in (tmp_path / "r" / "log.txt").read_text()
