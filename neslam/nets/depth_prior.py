@@ -147,13 +147,19 @@ def colorize(x: np.ndarray, vmin: float | None = None, vmax: float | None = None
 
 
 def write_prior_images(out_dir, index: int, D: np.ndarray, S: np.ndarray,
-                       max_depth: float | None = None) -> tuple:
-    """Write ``out_dir/{index:06d}_depth.png`` and ``_std.png`` (colour-mapped, atomically)."""
+                       max_depth: float | None = None, depth16: bool = False) -> tuple:
+    """Write ``out_dir/{index:06d}_depth.png`` and ``_std.png`` (colour-mapped, atomically);
+    with ``depth16`` also ``_depth16.png``, D as 16-bit TUM scale (value / 5000 = metres)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, img in (("depth", colorize(D, 0.0 if max_depth else None, max_depth)),
-                      ("std", colorize(S))):
+    images = [("depth", colorize(D, 0.0 if max_depth else None, max_depth)),
+              ("std", colorize(S))]
+    if depth16:
+        d = np.nan_to_num(np.asarray(D, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        images.append(("depth16", np.clip(np.where(d > 0, d, 0) * 5000.0 + 0.5, 0,
+                                          65535).astype(np.uint16)))
+    for name, img in images:
         p = out_dir / f"{index:06d}_{name}.png"
         atomic_write_bytes(p, encode_png(img))
         paths.append(p)

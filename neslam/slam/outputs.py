@@ -6,7 +6,7 @@ Layout of ``OUT``::
     trajectory.txt     TUM format, rewritten (atomically) as frames are tracked
     mesh.ply           marching-cubes mesh with vertex colours, culled to seen space
     renders/           frame_XXXXX_{color,depth,std}.png for a few frames
-    priors/            frame_XXXXX_{depth,std,depth16}.png: the depth prior (D, S) of those
+    priors/            XXXXXX_{depth,std,depth16}.png: the depth prior (D, S) of those
                        frames (raw depth + sensor S, or the completion net's output)
     metrics.json       when ground truth exists (see :func:`compute_metrics`)
     log.txt            tracking failures, skipped frames, timings
@@ -99,25 +99,12 @@ class RunFolder:
         return paths
 
     def write_prior(self, index: int, depth: np.ndarray, std: np.ndarray,
-                    max_depth: float) -> list[Path]:
+                    max_depth: float) -> tuple:
         """The depth prior (D, S) ``(H, W)`` metres of a frame -> ``priors/``: colour-mapped
         D and S, and D as a 16-bit TUM-scale PNG (value / 5000 = metres, 0 = none)."""
-        self.priors.mkdir(parents=True, exist_ok=True)
-        stem = self.priors / f"frame_{index:05d}"
-        valid = np.isfinite(depth) & (depth > 0)
-        std_max = float(np.percentile(std[valid], 95)) if valid.any() else 1.0
-        d16 = np.clip(np.where(valid, depth, 0) * 5000.0 + 0.5, 0, 65535).astype(np.uint16)
-        images = {
-            "depth": colorize(depth, 0.0, max_depth, valid),
-            "std": colorize(std, 0.0, max(std_max, 1e-3), valid, cv2.COLORMAP_INFERNO),
-            "depth16": d16,
-        }
-        paths = []
-        for kind, img in images.items():
-            p = Path(f"{stem}_{kind}.png")
-            atomic_write_bytes(p, encode_png(np.ascontiguousarray(img)))
-            paths.append(p)
-        return paths
+        from neslam.nets.depth_prior import write_prior_images
+
+        return write_prior_images(self.priors, index, depth, std, max_depth, depth16=True)
 
     def write_metrics(self, metrics: dict) -> None:
         atomic_write_text(self.metrics_path, json.dumps(_json_safe(metrics), indent=2) + "\n")

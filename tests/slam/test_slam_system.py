@@ -66,7 +66,7 @@ def test_run_folder_has_all_outputs(seq_run):
 
     d16 = cv2.imread(str(out / "priors" / priors[0].replace(priors[0].split("_")[-1],
                                                             "depth16.png")), -1)
-    i = int(priors[0].split("_")[1])
+    i = int(priors[0].split("_")[0])
     raw = ds[i].depth
     assert d16.dtype == np.uint16 and d16.shape == raw.shape
     np.testing.assert_allclose(d16 / 5000.0, np.where(raw > 0, raw, 0), atol=2e-4)
