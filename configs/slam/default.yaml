@@ -25,6 +25,9 @@ prior:
   scale: 1.0
   floor: 0.01
   constant: 0.02
+  online: false
+  online_lr: 1.0e-05
+  online_rays: 1024
 tracking:
   iters: 8
   n_pixels: 384

@@ -61,6 +61,12 @@ class PriorConfig:
     scale: float = 1.0
     floor: float = 0.01  # lower bound on S: keeps the NLL loss and sampling well conditioned
     constant: float = 0.02
+    # learned prior only: after each mapping call on a keyframe, one Adam step of the network
+    # on that frame, with the Gaussian NLL against the depth the map renders there (the
+    # paper's online incremental update); online_rays pixels are rendered for the target
+    online: bool = False
+    online_lr: float = 1e-5
+    online_rays: int = 1024
 
 
 @dataclass
@@ -260,6 +266,10 @@ class SLAMConfig:
         _check_range("prior.scale", p.scale, 0, 100, lo_open=True)
         _check_range("prior.floor", p.floor, 0, 10, lo_open=True)
         _check_range("prior.constant", p.constant, 0, 10, lo_open=True)
+        _check_range("prior.online_lr", p.online_lr, 0, 1)
+        _check_range("prior.online_rays", p.online_rays, 1, 10_000_000)
+        if p.online and p.kind != "learned":
+            raise ConfigError("prior.online", "needs prior.kind=learned (a network to update)")
         t = self.tracking
         _check_range("tracking.iters", t.iters, 0, 10_000)
         _check_range("tracking.n_pixels", t.n_pixels, 1, 1_000_000)
@@ -442,6 +452,12 @@ def _coerce(name: str, tp, value):
             raise ConfigError(name, f"expected an integer, got {value!r}")
         return int(value)
     if tp is float:
+        if isinstance(value, str):
+            # YAML 1.1 reads "1e-3" (no dot) as a string; a user typing it means the number
+            try:
+                value = float(value)
+            except ValueError:
+                raise ConfigError(name, f"expected a number, got {value!r}") from None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(name, f"expected a number, got {value!r}")
         if not math.isfinite(value):

@@ -200,7 +200,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     if getattr(slam, "keypoints", None) is not None:
         metrics["tracking"]["keypoints"] = slam.keypoints.summary()
     metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
-                          "window": cfg.window()}
+                          "window": cfg.window(), "prior_online_updates": st.prior_updates}
     mesh = trimesh.Trimesh()
     if cfg.output.mesh and slam.field is not None:
         try:

@@ -69,6 +69,44 @@ class ConstantDepthPrior:
         return d, torch.where(d > 0, torch.full_like(d, self.std), torch.zeros_like(d))
 
 
+class NetworkDepthPrior:
+    """The shipped depth completion net as the SLAM prior, S floored like the sensor prior's.
+
+    With ``cfg.online``, :meth:`update` takes one step of the net on a frame against depth
+    rendered from the map (sampled pixels only: a full render costs seconds on a CPU).
+    """
+
+    def __init__(self, cfg, device="cpu"):
+        from neslam.nets.depth_prior import LearnedDepthPrior
+
+        self.net_prior = LearnedDepthPrior(device=device, online=cfg.online, lr=cfg.online_lr)
+        self.floor = cfg.floor
+
+    def __call__(self, frame):
+        D, S = self.net_prior(frame)
+        D, S = torch.as_tensor(D), torch.as_tensor(S)
+        # same lower bound on S as the sensor prior, where the net gave a prior at all
+        return D, torch.where(D > 0, S.clamp(min=self.floor), S)
+
+    @property
+    def online(self) -> bool:
+        return self.net_prior.online
+
+    def update(self, frame, uv: torch.Tensor, target: torch.Tensor) -> float | None:
+        """One online step: NLL of the net's (D, S) at pixels ``uv (N, 2)`` against the
+        rendered map depth ``target (N,)`` (0 = none)."""
+        from neslam.nets.depth_completion import gaussian_nll
+
+        u = uv[:, 0].long()
+        v = uv[:, 1].long()
+
+        def loss(D, S):
+            t = target.to(D)
+            return gaussian_nll(D[v, u], S[v, u].clamp(min=self.floor), t)
+
+        return self.net_prior.update(frame, loss)
+
+
 def prior_from_config(cfg, device="cpu") -> DepthPrior:
     """The prior a :class:`~neslam.slam.config.PriorConfig` names.
 
@@ -76,19 +114,7 @@ def prior_from_config(cfg, device="cpu") -> DepthPrior:
     ``"sensor"`` (raw depth + noise model) is the paper's "w/o D_theta" ablation.
     """
     if cfg.kind == "learned":
-        from neslam.nets.depth_prior import LearnedDepthPrior
-
-        net_prior = LearnedDepthPrior(device=device)
-        floor = cfg.floor
-
-        def learned(frame):
-            D, S = net_prior(frame)
-            D = torch.as_tensor(D)
-            S = torch.as_tensor(S)
-            # same lower bound on S as the sensor prior, where the net gave a prior at all
-            return D, torch.where(D > 0, S.clamp(min=floor), S)
-
-        return learned
+        return NetworkDepthPrior(cfg, device)
     if cfg.kind == "constant":
         return ConstantDepthPrior(cfg.constant)
     return SensorDepthPrior(cfg.sensor_a, cfg.sensor_b, cfg.sensor_z0, cfg.scale, cfg.floor)

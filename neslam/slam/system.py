@@ -60,6 +60,7 @@ class RunState:
     last_kf: int | None = None
     queued: int = 0  # mapping jobs submitted
     mapped: int = 0  # mapping jobs finished
+    prior_updates: int = 0  # online steps of the depth completion net
 
 
 class NeSLAM:
@@ -245,10 +246,13 @@ class NeSLAM:
                 st.indices.append(i)
                 n_kf = len(st.keyframes)
                 self._schedule(kf, jobs)
-                if self.keypoints is not None and len(st.keyframes) > n_kf:
-                    # in the tracking thread: the net it refines is the one tracking uses
+                if len(st.keyframes) > n_kf:
+                    # in the tracking thread: the nets updated here are the ones it uses
                     fld = self._track_field if cfg.mode == "parallel" else self.field
-                    self.keypoints.maybe_refine(kf, fld)
+                    if self.keypoints is not None:
+                        self.keypoints.maybe_refine(kf, fld)
+                    if getattr(self.depth_prior, "online", False):
+                        self._update_prior(frame, kf, fld)
                 if cfg.mode == "parallel" and worker is None:
                     worker = threading.Thread(target=self._worker, args=(jobs, worker_error),
                                               name="neslam-mapper", daemon=True)
@@ -279,6 +283,26 @@ class NeSLAM:
             return torch.from_numpy(np.asarray(p, dtype=np.float64)) if p is not None \
                 else torch.eye(4, dtype=torch.float64)
         return self.state.poses[-1]  # placeholder; replaced by tracking
+
+    def _update_prior(self, frame: RGBDFrame, kf: Keyframe, fld) -> None:
+        """Online step of the depth net on a keyframe against the map's rendered depth."""
+        from neslam.geometry import pixel_rays
+        from neslam.render import render_rays, sample_along_rays
+        from neslam.slam.priors import sample_pixels
+
+        r, n = self.cfg.render, self.cfg.prior.online_rays
+        uv = sample_pixels(kf.depth > 0, n, self._gen_kf).to(self.device)
+        K = kf.intrinsics.matrix_tensor(self.device)
+        o, d = pixel_rays(uv[None], K, kf.pose[None])
+        D = kf.depth[uv[:, 1].long(), uv[:, 0].long()]
+        S = kf.std[uv[:, 1].long(), uv[:, 0].long()].clamp(min=r.surface_std_min)
+        near = torch.full((n,), r.near, device=self.device)
+        with torch.no_grad():
+            t = sample_along_rays(near, torch.full_like(near, r.far), r.n_strat, r.n_surface,
+                                  prior_depth=D, prior_std=S, perturb=False)
+            target = render_rays(fld, o[0], d[0], t, "fine")["depth"]
+        loss = self.depth_prior.update(frame, uv.cpu(), target.cpu())
+        self.state.prior_updates += loss is not None
 
     def _schedule(self, kf: Keyframe, jobs: queue.Queue) -> None:
         cfg, st = self.cfg, self.state

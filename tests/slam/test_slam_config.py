@@ -86,3 +86,10 @@ def test_bad_files(tmp_path):
     with pytest.raises(ConfigError) as e:
         load_config(nested)
     assert e.value.field == "mapping"
+
+
+def test_exponent_floats_without_a_dot_are_numbers():
+    # YAML 1.1 reads 1e-3 as a string; on the command line it is obviously a number
+    assert load_config(None, ["tracking.lr=1e-3"]).tracking.lr == 1e-3
+    with pytest.raises(ConfigError, match="tracking.lr"):
+        load_config(None, ["tracking.lr=fast"])

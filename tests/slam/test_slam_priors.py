@@ -68,3 +68,35 @@ def test_learned_prior_from_config_fills_holes_with_floored_std(tiny_room):
     clean = torch.from_numpy(f.depth_clean)
     ok = (D > 0) & (clean > 0)
     assert (D[ok] - clean[ok]).abs().median() < 0.05
+
+
+def test_online_depth_net_update_runs_in_slam_and_leaves_shipped_net_alone(tiny_room, fast_cfg,
+                                                                         tmp_path):
+    import torch
+
+    from neslam.data import open_dataset
+    from neslam.nets import DepthCompletionNet
+    from neslam.slam import NeSLAM
+
+    ds = open_dataset(tiny_room, max_frames=5)
+    cfg = fast_cfg("prior.kind=learned", "prior.online=true", "prior.online_lr=1e-3",
+                   "prior.online_rays=256", "output.mesh=false", "output.n_renders=0")
+    slam = NeSLAM(cfg)
+    before = [p.detach().clone() for p in slam.depth_prior.net_prior.net.parameters()]
+    m = slam.run(ds, tmp_path / "r")
+    after = list(slam.depth_prior.net_prior.net.parameters())
+    assert m["mapping"]["prior_online_updates"] >= 2
+    assert any(not torch.equal(a, b) for a, b in zip(after, before))
+    shipped = DepthCompletionNet.from_pretrained()
+    for a, b in zip(shipped.parameters(), before):
+        torch.testing.assert_close(a, b)
+
+
+def test_online_update_needs_the_learned_prior():
+    import pytest
+
+    from neslam.errors import ConfigError
+    from neslam.slam.config import load_config
+
+    with pytest.raises(ConfigError, match="prior.online"):
+        load_config(None, ["prior.online=true"])
