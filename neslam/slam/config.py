@@ -154,7 +154,8 @@ class MappingConfig:
     n_pixels: int = 512
     window: int = 0  # active keyframes; 0 = per-dataset value of WINDOW
     keyframe_every: int = 5
-    # fraction of each batch's rays taken from the current frame (0 = uniform over the window)
+    # fraction of each batch's rays taken from the current frame (0 = uniform over the window).
+    # 0: measured, 0.5 made tum_fr1_rpy_200 mapping-only (40 frames) worse, 16.3 -> 19.2 cm
     current_ratio: float = 0.0
     # stage split of each mapping call: mid only, then mid + fine, then everything (Sec. III-E)
     mid_ratio: float = 0.4
