@@ -253,14 +253,15 @@ class KeypointNet(nn.Module):
         return {"uv": uv, "scores": scores, "desc": desc, "heatmap": out["heatmap"][0, 0]}
 
     # --- weights ---------------------------------------------------------------------------
-    def save(self, path: str | Path, meta: dict | None = None) -> None:
-        """Atomic save of config + state dict (+ free-form ``meta``)."""
+    def save(self, path: str | Path, meta: dict | None = None, half: bool = True) -> None:
+        """Atomic save of config + state dict (+ free-form ``meta``); ``half`` stores the
+        floats as float16 (shipped weights: small files), else as they are."""
         import os
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(path.suffix + ".tmp")
-        state = {k: v.detach().cpu().half() if v.is_floating_point() else v.cpu()
+        state = {k: v.detach().cpu().half() if half and v.is_floating_point() else v.cpu()
                  for k, v in self.state_dict().items()}
         torch.save({"config": asdict(self.cfg), "state_dict": state, "meta": meta or {}}, tmp)
         os.replace(tmp, path)

@@ -10,6 +10,7 @@ Layout of ``OUT``::
                        frames (raw depth + sensor S, or the completion net's output)
     metrics.json       when ground truth exists (see :func:`compute_metrics`)
     log.txt            tracking failures, skipped frames, timings
+    keypoint_net_refined.pt   keypoint mode: the detector after online refinement
 
 Every file is written to a temporary name first and moved into place, so a crash never
 leaves a half-written output.
@@ -256,6 +257,15 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
                 gt_mesh, mesh, poses, dataset.intrinsics, seed=cfg.seed)
         except Exception as e:  # noqa: BLE001
             metrics["errors"]["reconstruction"] = f"{type(e).__name__}: {e}"
+    kp = getattr(slam, "keypoints", None)
+    if kp is not None and kp.refinements:
+        # the detector as refinement left it: reusable with KeypointNet.load
+        try:
+            kp.net.save(out.root / "keypoint_net_refined.pt", half=False,
+                        meta={"refined_on": str(getattr(dataset, "root", "")),
+                              "refinements": len(kp.refinements)})
+        except Exception as e:  # noqa: BLE001
+            metrics["errors"]["keypoint_net"] = f"{type(e).__name__}: {e}"
     metrics["timing"] = slam.timings(wall)
     metrics["timing"]["finish_s"] = time.perf_counter() - t0
     out.write_metrics(metrics)

@@ -176,6 +176,13 @@ def test_keypoint_run_tracks_refines_and_reports(kp_run):
     assert metrics["tracking"]["selector"] == "keypoints"
     assert kp["refinements"] >= 2 and kp["refine_s"] > 0 and kp["detect_s"] > 0
     assert np.isfinite(kp["refine_loss_last"]).all()
+    from neslam.nets import KeypointNet
+
+    refined = KeypointNet.load(out / "keypoint_net_refined.pt")
+    shipped = KeypointNet.from_pretrained()
+    diff = [float((a - b).detach().abs().max()) for a, b in zip(refined.parameters(),
+                                                      shipped.parameters())]
+    assert max(diff) > 0 and refined.meta["refinements"] == kp["refinements"]
 
 
 def test_keypoint_run_is_deterministic(kp_run, tmp_path):
