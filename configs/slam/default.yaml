@@ -70,6 +70,7 @@ refine:
   rot_deg: 5.0
   trans_m: 0.05
   scale: 0.5
+  train: detector
 mapping:
   every: 5
   iters: 15

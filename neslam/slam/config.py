@@ -144,6 +144,7 @@ class RefineConfig:
     # virtual views are rendered at this fraction of the frame size and upsampled: a full
     # 320x240 render costs seconds on a CPU
     scale: float = 0.5
+    train: str = "detector"  # "detector": head only; "all": encoder too (drifts descriptors)
 
 
 @dataclass
@@ -314,6 +315,7 @@ class SLAMConfig:
         _check_range("refine.rot_deg", f.rot_deg, 0, 90)
         _check_range("refine.trans_m", f.trans_m, 0, 10)
         _check_range("refine.scale", f.scale, 0, 1, lo_open=True)
+        _check_choice("refine.train", f.train, ("detector", "all"))
         m = self.mapping
         _check_range("mapping.every", m.every, 1, 10_000)
         _check_range("mapping.iters", m.iters, 1, 100_000)

@@ -65,7 +65,7 @@ class KeypointFrontend:
         if r.enabled:
             self.refiner = KeypointRefiner(self.net, n_views=r.views, rot_deg=r.rot_deg,
                                            trans_m=r.trans_m, steps=r.steps, lr=r.lr,
-                                           seed=cfg.seed)
+                                           seed=cfg.seed, train=r.train)
         self.prev: KeypointTerm | None = None
         self.fallbacks: list[int] = []  # frames tracked on random pixels (too few keypoints)
         self.refinements: list[dict] = []

@@ -109,3 +109,20 @@ def test_refine_bad_input():
         ref.refine(color, depth, bad, INTR)
     with pytest.raises(ValueError, match="render_fn"):
         KeypointRefiner(net).refine(color, depth, np.eye(4), INTR)
+
+
+def test_detector_only_refinement_keeps_the_descriptors():
+    for train, desc_moves in (("detector", False), ("all", True)):
+        net, render, color, depth = _setup(3)
+        before = {k: v.clone() for k, v in net.state_dict().items()}
+        out = KeypointRefiner(net, render, n_views=2, steps=4, lr=3e-3, seed=0,
+                              train=train).refine(color, depth, np.eye(4), INTR)
+        assert out["loss_after"] < out["loss_before"]
+        after = net.state_dict()
+        det = any(not torch.equal(before[k], after[k]) for k in before if k.startswith("det."))
+        rest = any(not torch.equal(before[k], after[k]) for k in before
+                   if k.startswith(("enc", "desc.")) and after[k].is_floating_point()
+                   and "running" not in k)
+        assert det and rest == desc_moves, train
+    with pytest.raises(ValueError, match="train"):
+        KeypointRefiner(net, render, train="descriptor")
