@@ -153,14 +153,16 @@ def write_prior_images(out_dir, index: int, D: np.ndarray, S: np.ndarray,
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    images = [("depth", colorize(D, 0.0 if max_depth else None, max_depth)),
-              ("std", colorize(S))]
-    if depth16:
-        d = np.nan_to_num(np.asarray(D, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-        images.append(("depth16", np.clip(np.where(d > 0, d, 0) * 5000.0 + 0.5, 0,
-                                          65535).astype(np.uint16)))
-    for name, img in images:
+    for name, img in (("depth", colorize(D, 0.0 if max_depth else None, max_depth)),
+                      ("std", colorize(S))):
         p = out_dir / f"{index:06d}_{name}.png"
         atomic_write_bytes(p, encode_png(img))
+        paths.append(p)
+    if depth16:
+        from neslam.data.io import write_depth
+        from neslam.data.tum import TUM_DEPTH_SCALE
+
+        p = out_dir / f"{index:06d}_depth16.png"
+        write_depth(p, D, TUM_DEPTH_SCALE)
         paths.append(p)
     return tuple(paths)
