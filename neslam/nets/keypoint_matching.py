@@ -63,6 +63,52 @@ def project_keypoints(
     return uv, (depth > 0) & (pts_dst[:, 2] > 1e-3)
 
 
+def match_projections(
+    proj: torch.Tensor,
+    cur_uv: torch.Tensor,
+    desc_prev: torch.Tensor | None = None,
+    desc_cur: torch.Tensor | None = None,
+    radius: float | None = None,
+    min_similarity: float | None = None,
+    cur_valid: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ICP correspondence step: a current keypoint for each projected previous one.
+
+    Args:
+        proj: ``(N, 2)`` previous keypoints projected into the current frame.
+        cur_uv: ``(M, 2)`` current keypoints (M >= 1).
+        desc_prev, desc_cur: ``(N, D)`` / ``(M, D)`` unit descriptors, or None.
+        radius: with descriptors, the match is the current keypoint of highest descriptor
+            similarity within ``radius`` pixels; otherwise the nearest one.
+        min_similarity: with descriptors, pairs whose cosine is below it are rejected.
+        cur_valid: ``(M,)`` bool; in radius mode, only these current keypoints qualify.
+
+    Returns:
+        ``j (N,)`` long indices into ``cur_uv`` and ``ok (N,)`` bool (a match was found and
+        passed the descriptor check).
+    """
+    have_desc = desc_prev is not None and desc_cur is not None
+    if have_desc and (desc_prev.shape[0] != proj.shape[0] or desc_cur.shape[0] != cur_uv.shape[0]):
+        raise ShapeError(f"descriptors {tuple(desc_prev.shape)}, {tuple(desc_cur.shape)} "
+                         f"do not match the keypoints")
+    dtype = proj.dtype
+    dist = torch.cdist(proj, cur_uv.to(dtype))
+    ok = torch.ones(proj.shape[0], dtype=torch.bool, device=proj.device)
+    if have_desc and radius is not None:
+        sim_all = desc_prev.to(dtype) @ desc_cur.to(dtype).t()
+        near = dist <= radius
+        if cur_valid is not None:
+            near = near & cur_valid[None]
+        j = torch.where(near, sim_all, torch.full_like(sim_all, -3.0)).argmax(1)
+        ok = ok & near.any(1)
+    else:
+        j = dist.argmin(1)
+    if min_similarity is not None and have_desc:
+        sim = (desc_prev.to(dtype) * desc_cur.to(dtype)[j]).sum(-1)
+        ok = ok & (sim >= min_similarity)
+    return j, ok
+
+
 def keypoint_icp_loss(
     kp_prev_uv: torch.Tensor,
     depth_prev: torch.Tensor,
@@ -123,22 +169,9 @@ def keypoint_icp_loss(
         if kp_cur_uv.shape[0] == 0:
             return T.sum() * 0.0
         # correspondence search is not differentiated: the pose moves the projections only
-        dist = torch.cdist(proj.detach(), kp_cur_uv)
-        have_desc = desc_prev is not None and desc_cur is not None
-        if have_desc and (desc_prev.shape[0] != kp_prev_uv.shape[0]
-                          or desc_cur.shape[0] != kp_cur_uv.shape[0]):
-            raise ShapeError(f"descriptors {tuple(desc_prev.shape)}, {tuple(desc_cur.shape)} "
-                             f"do not match the keypoints")
-        if have_desc and radius is not None:
-            sim_all = desc_prev.to(dtype) @ desc_cur.to(dtype).t()
-            near = dist <= radius
-            j = torch.where(near, sim_all, torch.full_like(sim_all, -3.0)).argmax(1)
-            ok = ok & near.any(1)
-        else:
-            j = dist.argmin(1)
-        if min_similarity is not None and have_desc:
-            sim = (desc_prev.to(dtype) * desc_cur.to(dtype)[j]).sum(-1)
-            ok = ok & (sim >= min_similarity)
+        j, found = match_projections(proj.detach(), kp_cur_uv, desc_prev, desc_cur, radius,
+                                     min_similarity)
+        ok = ok & found
     else:
         i, j = match_idx[:, 0].long(), match_idx[:, 1].long()
         proj, ok = project_keypoints(kp_prev_uv[i], d[i], T, K)

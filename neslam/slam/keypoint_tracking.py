@@ -112,21 +112,19 @@ class KeypointFrontend:
         ``(None, n)`` when the fit has too few inliers (the constant-velocity guess stays).
         """
         from neslam.geometry import pose_inverse, ransac_rigid, unproject
-        from neslam.nets.keypoint_matching import project_keypoints
+        from neslam.nets.keypoint_matching import match_projections, project_keypoints
 
         c, p = self.cfg.tracking, self.prev
         if p is None or det.uv.shape[0] < 3 or p.prev_uv.shape[0] < 3:
             return None, 0
         T_cur_prev = pose_inverse(guess.float()) @ p.prev_pose
         proj, ok = project_keypoints(p.prev_uv, p.prev_depth, T_cur_prev, K)
-        dist = torch.cdist(proj, det.uv)
-        sim = p.prev_desc @ det.desc.t()
+        # both ends need depth for the 3-D fit; twice L_ICP's radius, as the guess is rougher
         radius = 2 * c.icp_radius if c.icp_radius > 0 else c.icp_max_px
-        near = (dist <= radius) & (det.depth > 0)[None]
-        j = torch.where(near, sim, torch.full_like(sim, -3.0)).argmax(1)
-        ok &= near.any(1)
-        if c.icp_min_similarity > -1:
-            ok &= sim.gather(1, j[:, None])[:, 0] >= c.icp_min_similarity
+        j, found = match_projections(
+            proj, det.uv, p.prev_desc, det.desc, radius,
+            c.icp_min_similarity if c.icp_min_similarity > -1 else None, det.depth > 0)
+        ok &= found
         if int(ok.sum()) < max(c.init_min_inliers, 3):
             return None, int(ok.sum())
         src = unproject(p.prev_uv[ok], p.prev_depth[ok][:, None], K)

@@ -244,3 +244,19 @@ def test_textureless_and_dropped_frames_fall_back_and_keep_running(tiny_room, fa
     kp = m["tracking"]["keypoints"]
     assert 3 in kp["fallback_frames"]  # the flat frame (index 3 after the drop)
     assert "random pixels used" in (tmp_path / "r" / "log.txt").read_text()
+
+
+def test_match_projections_skips_current_keypoints_marked_invalid():
+    from neslam.nets.keypoint_matching import match_projections
+
+    proj = torch.tensor([[40.0, 30.0]])
+    cur = torch.tensor([[41.0, 30.0], [45.0, 30.0]])
+    dp = torch.tensor([[1.0, 0.0]])
+    dc = torch.tensor([[1.0, 0.0], [0.8, 0.6]])
+    j, ok = match_projections(proj, cur, dp, dc, radius=10)
+    assert int(j[0]) == 0 and bool(ok[0])
+    j, ok = match_projections(proj, cur, dp, dc, radius=10, cur_valid=torch.tensor([False, True]))
+    assert int(j[0]) == 1 and bool(ok[0])
+    _, ok = match_projections(proj, cur, dp, dc, radius=10, min_similarity=0.9,
+                              cur_valid=torch.tensor([False, True]))
+    assert not bool(ok[0])
