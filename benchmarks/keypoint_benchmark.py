@@ -9,7 +9,10 @@ image corners less than 3 px from the truth.
 Refinement: the net is refined with :class:`KeypointRefiner` on keyframes of the synthetic
 sequence, with the room's ground-truth renderer as ``render_fn`` (no neural map needed), and
 evaluated before/after on that sequence's other frames: homography pairs, and 3D
-repeatability on real frame pairs (keypoints moved by GT depth and pose).
+repeatability on real frame pairs (keypoints moved by GT depth and pose). 3D repeatability is
+also scored on the recorded TUM frames >= 140 (sensor depth, mocap poses), so a net refined
+online during a TUM run (``keypoint_net_refined.pt`` of its run folder) can be scored with
+``--compare NAME=PATH`` before/after on the sequence it was refined on.
 
     .venv/bin/python benchmarks/keypoint_benchmark.py [--weights W] [--k 300] [--out DIR]
 """
@@ -190,6 +193,23 @@ def tum_frames(n, size) -> list[np.ndarray]:
             .numpy() for f in files]
 
 
+def tum_sequence(size, first: int = 140) -> list:
+    """Real frames (grey, depth, T_wc, K) of TUM fr1/rpy from ``first`` on, with mocap poses:
+    3-D repeatability on the recorded sequence (what the online refinement is for)."""
+    from neslam.data import open_dataset
+
+    h, w = size
+    ds = open_dataset(TUM, resolution=(w, h))
+    out = []
+    for i in range(first, len(ds)):
+        f = ds[i]
+        if f.pose is None or not np.isfinite(f.pose).all():
+            continue
+        out.append((to_u8(to_gray(f.color)[0, 0].numpy()), np.asarray(f.depth, np.float64),
+                    np.asarray(f.pose, np.float64), f.intrinsics.matrix()))
+    return out
+
+
 def synth_sequence(n, size, seed):
     """Frames (grey, depth, T_wc, K), the renderer and intrinsics of a held-out room."""
     from neslam.data.synth.camera_path import camera_path
@@ -245,6 +265,8 @@ def main(argv=None) -> int:
     if (TUM / "rgb").is_dir():
         sets["tum_fr1_rpy_heldout"] = make_pairs(tum_frames(args.pairs, size), rng)
 
+    # frames >= 140 of the real sequence, moved by their depth and mocap pose
+    tum_seq = tum_sequence(size) if (TUM / "rgb").is_dir() else []
     detectors = {"keypoint_net": NetDetector(net, args.k)}
     detectors["keypoint_net+sift_desc"] = NetSiftDetector(net, args.k)
     for spec in args.compare:
@@ -257,8 +279,9 @@ def main(argv=None) -> int:
         results["sets"][set_name] = {}
         for det_name, det in detectors.items():
             results["sets"][set_name][det_name] = evaluate_pairs(det, pairs)
-        results["sets"][set_name]["_3d_repeatability"] = {} if set_name != "synthetic_room" \
-            else {n: repeatability_3d(d, eval_frames) for n, d in detectors.items()}
+        seq = {"synthetic_room": eval_frames, "tum_fr1_rpy_heldout": tum_seq}[set_name]
+        results["sets"][set_name]["_3d_repeatability"] = {
+            n: repeatability_3d(d, seq) for n, d in detectors.items()}
 
     # refinement on the sequence's keyframes, GT-scene renderer as render_fn
     refined = copy.deepcopy(net)

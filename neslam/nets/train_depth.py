@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--val-every", type=int, default=500)
+    parser.add_argument("--missing-weight", type=float, default=0.0,
+                        help="extra weight of the NLL on pixels whose input depth is missing "
+                             "(hole filling; 0 = every valid target pixel counts the same)")
     parser.add_argument("--init", default=None,
                         help="start from this weight file (fine-tuning); its config wins")
 
@@ -74,6 +77,8 @@ def _check(args) -> None:
             raise ConfigError(name.replace("_", "-"), f"must be >= 1, got {getattr(args, name)}")
     if not (math.isfinite(args.lr) and args.lr > 0):
         raise ConfigError("lr", f"must be > 0, got {args.lr}")
+    if not (math.isfinite(args.missing_weight) and args.missing_weight >= 0):
+        raise ConfigError("missing-weight", f"must be >= 0, got {args.missing_weight}")
     if not args.time_limit > 0:
         raise ConfigError("time-limit", f"must be > 0, got {args.time_limit}")
 
@@ -124,6 +129,24 @@ def fit_std_scale(net: DepthCompletionNet, samples) -> float:
     return math.sqrt(num / n) if n else 1.0
 
 
+def completion_loss(out: dict, noisy: torch.Tensor, clean: torch.Tensor,
+                    missing_weight: float = 0.0) -> torch.Tensor:
+    """Training loss: NLL of the refined ``(D, S)`` plus half that of ``(D_ini, S_ini)``.
+
+    With ``missing_weight > 0`` the pixels whose input was missing (``noisy <= 0``) add
+    ``missing_weight`` times their own mean NLL. They are 7-20 % of a frame, so in the plain
+    mean the net can settle for hole fills barely better than nearest-neighbour.
+    """
+    missing = ~(noisy > 0)
+    loss = 0.0
+    for d_key, s_key, w in (("depth", "std", 1.0), ("depth_init", "std_init", 0.5)):
+        term = gaussian_nll(out[d_key], out[s_key], clean)
+        if missing_weight > 0:
+            term = term + missing_weight * gaussian_nll(out[d_key], out[s_key], clean, missing)
+        loss = loss + w * term
+    return loss
+
+
 def train(args) -> dict:
     _check(args)
     crop = _crop(args.crop)
@@ -157,8 +180,7 @@ def train(args) -> dict:
         samples = [make_sample(train_bank.color[i], train_bank.depth[i], rng, crop) for i in idx]
         rgb, noisy, clean = batch_tensors(samples)
         out = net(rgb, noisy)
-        loss = gaussian_nll(out["depth"], out["std"], clean) + 0.5 * gaussian_nll(
-            out["depth_init"], out["std_init"], clean)
+        loss = completion_loss(out, noisy, clean, args.missing_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)

@@ -33,6 +33,14 @@ class RayBatch:
     std: torch.Tensor
     color: torch.Tensor
 
+    def __len__(self) -> int:
+        return int(self.depth.shape[0])
+
+    def head(self, n: int) -> RayBatch:
+        """The first ``n`` rays (the batch is drawn in random order, so any prefix is uniform)."""
+        return RayBatch(self.origins[:n], self.dirs[:n], self.depth[:n], self.std[:n],
+                        self.color[:n])
+
 
 def sample_window_rays(window: list[Keyframe], n: int, generator=None,
                        current_ratio: float = 0.0) -> RayBatch:
@@ -159,38 +167,52 @@ class Mapper:
         """Grow the grids to cover new observations (before building an optimiser)."""
         return self.field.ensure_bounds(points_w, self.cfg.mapping.bounds_margin)
 
+    def rays_per_iter(self) -> int:
+        """Rays drawn per iteration: the rendered ``n_pixels`` and the SDF-supervised
+        ``sdf_rays``, which share a prefix (either may be the larger)."""
+        m = self.cfg.mapping
+        return max(m.n_pixels, m.sdf_rays if m.sdf_weight > 0 else 0)
+
     def loss(self, rays: RayBatch, stage: str) -> tuple[torch.Tensor, dict]:
-        """Mapping loss of one ray batch at ``stage`` and its parts (floats)."""
+        """Mapping loss of one ray batch at ``stage`` and its parts (floats).
+
+        The first ``mapping.n_pixels`` rays are volume-rendered; the first ``mapping.sdf_rays``
+        get the direct SDF supervision, which costs no colour decoding and no compositing,
+        so it can cover more of the window per iteration than rendering does.
+        """
         r, m = self.cfg.render, self.cfg.mapping
-        n = rays.depth.shape[0]
+        n_all = len(rays)
         sample_std = torch.clamp(rays.std, min=r.surface_std_min)
-        near = torch.full((n,), r.near, device=rays.depth.device)
-        t = sample_along_rays(near, torch.full_like(near, r.far), r.n_strat, r.n_surface,
-                              prior_depth=rays.depth, prior_std=sample_std,
-                              generator=self.gen_dev, perturb=True)
-        out = render_rays(self.field, rays.origins, rays.dirs, t, stage)
+        near = torch.full((n_all,), r.near, device=rays.depth.device)
+        t_all = sample_along_rays(near, torch.full_like(near, r.far), r.n_strat, r.n_surface,
+                                  prior_depth=rays.depth, prior_std=sample_std,
+                                  generator=self.gen_dev, perturb=True)
+        n = min(m.n_pixels, n_all)
+        rays_r, t = rays.head(n), t_all[:n]
+        out = render_rays(self.field, rays_r.origins, rays_r.dirs, t, stage)
         # A ray that stops at its first sample has S_hat^2 ~ 0, and (D_hat - D)^2 / S_hat^2
         # then swamps every other term; the variance floor keeps the NLL a bounded weighted L2.
         v_min = m.min_render_std ** 2
-        l_f = depth_nll_loss(out["depth"], out["var"].clamp_min(v_min), rays.depth, rays.std)
+        l_f = depth_nll_loss(out["depth"], out["var"].clamp_min(v_min), rays_r.depth,
+                             rays_r.std)
         parts = {"depth_fine": l_f}
         loss = l_f
         if m.sdf_weight > 0 and m.sdf_rays > 0:
-            k = min(m.sdf_rays, n)
+            k = min(m.sdf_rays, n_all)
             d_k = rays.depth[:k]
             # uniform over the whole observed segment: the render samples crowd the surface
             # and leave most of the free-space grid vertices unsupervised
             u = torch.rand(k, m.sdf_samples, generator=self.gen_cpu).to(d_k)
             t_free = r.near + u * (d_k[:, None] + m.sdf_band - r.near)
-            t_s = torch.cat([t_free, t[:k].detach()], dim=1)
+            t_s = torch.cat([t_free, t_all[:k].detach()], dim=1)
             l_s = sdf_supervision(self.field, rays.origins[:k], rays.dirs[:k], t_s, d_k,
                                   m.sdf_band)
             loss = loss + m.sdf_weight * l_s
             parts["sdf"] = l_s
         if stage == "color":
             l_c = depth_nll_loss(out["depth_coarse"], out["var_coarse"].clamp_min(v_min),
-                                 rays.depth, rays.std)
-            l_rgb = color_l1(out["color"], rays.color)
+                                 rays_r.depth, rays_r.std)
+            l_rgb = color_l1(out["color"], rays_r.color)
             loss = loss + l_c + m.color_weight * l_rgb
             parts.update(depth_coarse=l_c, color=l_rgb)
             if m.eikonal_weight > 0 and m.eikonal_points > 0:
@@ -198,7 +220,7 @@ class Mapper:
                 # near-surface points: within the truncation band around the observed depth
                 band = self.field.cfg.truncation
                 u = torch.rand(k, generator=self.gen_cpu).to(rays.depth) * 2 - 1
-                x = rays.origins[:k] + rays.dirs[:k] * (rays.depth[:k] + band * u)[:, None]
+                x = rays_r.origins[:k] + rays_r.dirs[:k] * (rays_r.depth[:k] + band * u)[:, None]
                 l_e = eikonal_loss(self.field, x)
                 loss = loss + m.eikonal_weight * l_e
                 parts["eikonal"] = l_e
@@ -214,7 +236,8 @@ class Mapper:
             stage = stage_of(it, iters, m.mid_ratio, m.fine_ratio)
             for group in opt.param_groups:
                 group["lr"] = lrs[stage].get(group["name"], 0.0)
-            rays = sample_window_rays(window, m.n_pixels, self.gen_cpu, m.current_ratio)
+            rays = sample_window_rays(window, self.rays_per_iter(), self.gen_cpu,
+                                      m.current_ratio)
             loss, parts = self.loss(rays, stage)
             opt.zero_grad(set_to_none=True)
             if not torch.isfinite(loss):

@@ -70,7 +70,7 @@ def test_tiny_training_run_writes_loadable_weights(tmp_path):
 
 
 @pytest.mark.parametrize("bad", [["--crop", "8x8"], ["--crop", "abc"], ["--lr", "-1"],
-                                 ["--batch", "0"]])
+                                 ["--batch", "0"], ["--missing-weight", "-1"]])
 def test_bad_training_arguments(tmp_path, bad):
     with pytest.raises(ConfigError):
         train(_args(tmp_path, *bad))
@@ -93,3 +93,29 @@ def test_fit_std_scale_makes_normalised_errors_unit():
     net.cfg.std_scale = c
     c2 = fit_std_scale(net, samples)  # already calibrated: nothing left to fix
     assert c2 == pytest.approx(1.0, abs=0.05)
+
+
+def test_completion_loss_missing_weight_adds_the_hole_nll():
+    import torch
+
+    from neslam.nets.depth_completion import gaussian_nll
+    from neslam.nets.train_depth import completion_loss
+
+    g = torch.Generator().manual_seed(0)
+    clean = 1.0 + torch.rand(2, 1, 12, 16, generator=g)
+    noisy = clean.clone()
+    noisy[:, :, :4] = 0.0  # the top rows are holes in the input
+    out = {k: clean + 0.05 * torch.randn(clean.shape, generator=g)
+           for k in ("depth", "depth_init")}
+    out.update({k: 0.02 + 0.05 * torch.rand(clean.shape, generator=g)
+                for k in ("std", "std_init")})
+    plain = gaussian_nll(out["depth"], out["std"], clean) + 0.5 * gaussian_nll(
+        out["depth_init"], out["std_init"], clean)
+    assert float(completion_loss(out, noisy, clean)) == pytest.approx(float(plain))
+    hole = noisy <= 0
+    expected = plain + 2.0 * (gaussian_nll(out["depth"], out["std"], clean, hole)
+                              + 0.5 * gaussian_nll(out["depth_init"], out["std_init"], clean,
+                                                   hole))
+    assert float(completion_loss(out, noisy, clean, 2.0)) == pytest.approx(float(expected))
+    # with no hole in the input the weight changes nothing
+    assert float(completion_loss(out, clean, clean, 2.0)) == pytest.approx(float(plain))

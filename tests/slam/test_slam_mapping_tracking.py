@@ -117,3 +117,34 @@ def test_constant_velocity_repeats_motion():
     c = constant_velocity(b, a)
     torch.testing.assert_close(c, perturb_pose(b, [0.1, 0.0, 0.0, 0.0, 0.05, 0.0]))
     assert torch.equal(constant_velocity(b, None), b)
+
+
+def test_sdf_rays_beyond_rendered_pixels(fitted, fast_cfg):
+    """``sdf_rays > n_pixels``: more rays are drawn, only ``n_pixels`` of them are rendered,
+    and the SDF term sees all of them (its loss changes with the rays past the prefix)."""
+    import copy
+
+    kf = fitted["kf"]
+    cfg = fast_cfg("mapping.n_pixels=64", "mapping.sdf_rays=256", "mapping.sdf_weight=1")
+    field = copy.deepcopy(fitted["field"])
+    mapper = Mapper(field, cfg, 0)
+    assert mapper.rays_per_iter() == 256
+    rays = sample_window_rays([kf], mapper.rays_per_iter(), torch.Generator().manual_seed(1))
+    assert len(rays) == 256 and len(rays.head(64)) == 64
+    torch.testing.assert_close(rays.head(64).depth, rays.depth[:64])
+    _, parts = mapper.loss(rays, "color")
+    assert {"depth_fine", "sdf", "color", "eikonal"} <= set(parts)
+    # the same first 64 rays with a different tail: the SDF term differs, the render does not
+    tail = sample_window_rays([kf], 256, torch.Generator().manual_seed(2))
+    mixed = type(rays)(*(torch.cat([a[:64], b[64:]]) for a, b in zip(
+        (rays.origins, rays.dirs, rays.depth, rays.std, rays.color),
+        (tail.origins, tail.dirs, tail.depth, tail.std, tail.color))))
+    mapper_b = Mapper(field, cfg, 0)
+    _, parts_b = mapper_b.loss(mixed, "color")
+    mapper_c = Mapper(field, cfg, 0)
+    _, parts_c = mapper_c.loss(rays, "color")
+    assert parts_c == parts  # same seed, same rays: deterministic
+    assert parts_b["sdf"] != parts["sdf"]
+    assert parts_b["depth_fine"] == pytest.approx(parts["depth_fine"], rel=1e-5)
+    cfg_off = fast_cfg("mapping.n_pixels=64", "mapping.sdf_rays=256", "mapping.sdf_weight=0")
+    assert Mapper(field, cfg_off, 0).rays_per_iter() == 64
