@@ -92,7 +92,7 @@ mapping:
   eikonal_points: 1024
   sdf_weight: 10.0
   sdf_band: 0.1
-  sdf_rays: 256
+  sdf_rays: 512
   sdf_samples: 16
   min_render_std: 0.05
   bounds_margin: 0.5

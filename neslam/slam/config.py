@@ -175,7 +175,10 @@ class MappingConfig:
     # direct SDF supervision from depth (see mapper.projective_sdf_loss); 0 = paper losses only
     sdf_weight: float = 10.0
     sdf_band: float = 0.1
-    sdf_rays: int = 256  # rays per iteration whose samples get the SDF supervision
+    # rays per iteration whose samples get the SDF supervision; 512 = every rendered ray. On
+    # tum_fr1_rpy_200 (20 frames, GT poses) 256 -> 512 took the map's depth L1 from 5.1 / 3.9 to
+    # 2.9 / 3.2 cm (seeds 0 / 1); 1024 rays at the same weight scored 4.1
+    sdf_rays: int = 512
     sdf_samples: int = 16  # extra uniform samples per such ray in [near, D + band]
     min_render_std: float = 0.05  # floor on the rendered S_hat inside the depth NLL (metres)
     bounds_margin: float = 0.5  # metres of free space kept around observed points
