@@ -80,7 +80,8 @@ def match_projections(
         desc_prev, desc_cur: ``(N, D)`` / ``(M, D)`` unit descriptors, or None.
         radius: with descriptors, the match is the current keypoint of highest descriptor
             similarity within ``radius`` pixels; otherwise the nearest one.
-        min_similarity: with descriptors, pairs whose cosine is below it are rejected.
+        min_similarity: with descriptors, pairs whose cosine is below it are rejected;
+            ``-1`` or less rejects nothing (no cosine is lower), like None.
         cur_valid: ``(M,)`` bool; in radius mode, only these current keypoints qualify.
 
     Returns:
@@ -103,7 +104,7 @@ def match_projections(
         ok = ok & near.any(1)
     else:
         j = dist.argmin(1)
-    if min_similarity is not None and have_desc:
+    if min_similarity is not None and min_similarity > -1 and have_desc:
         sim = (desc_prev.to(dtype) * desc_cur.to(dtype)[j]).sum(-1)
         ok = ok & (sim >= min_similarity)
     return j, ok

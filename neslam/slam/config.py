@@ -172,7 +172,7 @@ class MappingConfig:
     color_weight: float = 0.3  # lambda_c
     eikonal_weight: float = 0.1  # lambda_e
     eikonal_points: int = 1024
-    # direct SDF supervision from depth (see mapper.projective_sdf_loss); 0 = paper losses only
+    # direct SDF supervision from depth (see mapper.sdf_supervision); 0 = paper losses only
     sdf_weight: float = 10.0
     sdf_band: float = 0.1
     # rays per iteration whose samples get the SDF supervision; 512 = every rendered ray. On

@@ -121,9 +121,8 @@ class KeypointFrontend:
         proj, ok = project_keypoints(p.prev_uv, p.prev_depth, T_cur_prev, K)
         # both ends need depth for the 3-D fit; twice L_ICP's radius, as the guess is rougher
         radius = 2 * c.icp_radius if c.icp_radius > 0 else c.icp_max_px
-        j, found = match_projections(
-            proj, det.uv, p.prev_desc, det.desc, radius,
-            c.icp_min_similarity if c.icp_min_similarity > -1 else None, det.depth > 0)
+        j, found = match_projections(proj, det.uv, p.prev_desc, det.desc, radius,
+                                     c.icp_min_similarity, det.depth > 0)
         ok &= found
         if int(ok.sum()) < max(c.init_min_inliers, 3):
             return None, int(ok.sum())

@@ -178,10 +178,9 @@ class Tracker:
 
         c, k = self.cfg.tracking, target.icp
         T_cur_prev = pose_inverse(T_wc) @ k.prev_pose.to(T_wc)
-        sim = c.icp_min_similarity if c.icp_min_similarity > -1 else None
         return keypoint_icp_loss(k.prev_uv, k.prev_depth, k.cur_uv, T_cur_prev, target.K,
                                  max_px=c.icp_max_px, desc_prev=k.prev_desc,
-                                 desc_cur=k.cur_desc, min_similarity=sim,
+                                 desc_cur=k.cur_desc, min_similarity=c.icp_min_similarity,
                                  radius=c.icp_radius if c.icp_radius > 0 else None,
                                  trim=c.icp_trim if c.icp_trim < 1 else None)
 

@@ -260,3 +260,8 @@ def test_match_projections_skips_current_keypoints_marked_invalid():
     _, ok = match_projections(proj, cur, dp, dc, radius=10, min_similarity=0.9,
                               cur_valid=torch.tensor([False, True]))
     assert not bool(ok[0])
+    # -1 is the lowest cosine there is: the check is off, even for opposite descriptors
+    _, ok = match_projections(proj, cur, dp, -dc, radius=10, min_similarity=-1)
+    assert bool(ok[0])
+    _, ok = match_projections(proj, cur, dp, -dc, radius=10, min_similarity=-0.5)
+    assert not bool(ok[0])
