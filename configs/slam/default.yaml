@@ -98,7 +98,7 @@ mapping:
   bounds_margin: 0.5
   min_valid_ratio: 0.02
 mesh:
-  voxel: 0.05
+  voxel: 0.03
   cull: true
   depth_tol: 0.1
   chunk: 65536

@@ -6,7 +6,7 @@ import torch
 
 from neslam.errors import ShapeError
 from neslam.geometry import Intrinsics, pixel_grid, pixel_rays
-from neslam.render.sampler import sample_along_rays
+from neslam.render.sampler import sample_along_rays, valid_prior
 from neslam.render.volume import render_rays
 
 
@@ -83,9 +83,15 @@ def render_image(
         p_d = pd[sl] if pd is not None else None
         p_s = ps[sl] if ps is not None else None
         rd = rs = None
-        if p_d is None or not bool((p_d > 0).all()):
-            rd, rs = _rendered_prior(field, o, d, nr, fr, n_strat, n_surface, prior_passes,
-                                     "mid" if stage == "mid" else "fine")
+        need = (torch.ones(n, dtype=torch.bool, device=device) if p_d is None
+                else ~valid_prior(p_d, p_s))
+        if bool(need.any()):
+            # only the rays without a prior pay for the extra passes (a sensor frame's holes
+            # are a few percent of a chunk); the others ignore rd / rs
+            rd, rs = torch.zeros(n, device=device), torch.ones(n, device=device)
+            rd[need], rs[need] = _rendered_prior(
+                field, o[need], d[need], nr[need], fr[need], n_strat, n_surface, prior_passes,
+                "mid" if stage == "mid" else "fine")
         t = sample_along_rays(nr, fr, n_strat, n_surface, p_d, p_s, perturb=False,
                               rendered_depth=rd, rendered_std=rs)
         out = render_rays(field, o, d, t, stage)

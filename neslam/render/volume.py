@@ -66,15 +66,35 @@ def render_rays(
         ``weights``, ``weights_coarse``, ``sdf`` ``(N, K)``, ``acc`` ``(N,)`` (sum of fine
         weights), and ``color`` ``(N, 3)`` only for ``stage == "color"``.
     """
+    check_rays(origins, dirs, t)
+    return composite(field, query_samples(field, origins, dirs, t, stage), t, dirs, stage)
+
+
+def check_rays(origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor) -> None:
     if origins.shape != dirs.shape or origins.dim() != 2 or origins.shape[-1] != 3:
         raise ShapeError(f"origins/dirs must both be (N, 3), got {tuple(origins.shape)} and "
                          f"{tuple(dirs.shape)}")
     if t.dim() != 2 or t.shape[0] != origins.shape[0]:
         raise ShapeError(f"t must be (N, K) with N={origins.shape[0]}, got {tuple(t.shape)}")
-    n, k = t.shape
+
+
+def query_samples(field, origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor,
+                  stage: str) -> dict[str, torch.Tensor]:
+    """``field.query`` at the ``(N, K)`` samples ``origins + t dirs``; values ``(N * K, ...)``."""
     pts = origins[:, None, :] + t[..., None] * dirs[:, None, :]
-    q = field.query(pts.reshape(-1, 3), stage)
-    sdf = q["sdf"].view(n, k)
+    return field.query(pts.reshape(-1, 3), stage)
+
+
+def composite(field, q: dict, t: torch.Tensor, dirs: torch.Tensor, stage: str = "color"
+              ) -> dict[str, torch.Tensor]:
+    """Composite a :func:`query_samples` result ``q`` along ``(N, K)`` samples ``t``.
+
+    ``q`` may come from a deeper query than ``stage`` (the mapper decodes the fine SDF in its
+    mid stage for the SDF supervision): a ``"mid"`` stage then renders ``sdf_mid``, exactly as
+    a mid query would. Returns what :func:`render_rays` returns.
+    """
+    n, k = t.shape
+    sdf = (q["sdf_mid"] if stage == "mid" else q["sdf"]).view(n, k)
     sdf_c = q["sdf_coarse"].view(n, k)
     if field.cfg.sdf:
         beta = effective_beta(field.beta, field.cfg.beta_min)
@@ -89,6 +109,6 @@ def render_rays(
     depth_c, var_c = expected_depth(w_c, t)
     out = {"depth": depth, "var": var, "depth_coarse": depth_c, "var_coarse": var_c,
            "weights": w, "weights_coarse": w_c, "sdf": sdf, "acc": w.sum(-1)}
-    if "color" in q:
+    if stage == "color" and "color" in q:
         out["color"] = (w[..., None] * q["color"].view(n, k, 3)).sum(1)
     return out

@@ -187,7 +187,9 @@ class MappingConfig:
 
 @dataclass
 class MeshConfig:
-    voxel: float = 0.05  # marching-cubes step (metres)
+    # marching-cubes step (metres). 0.05 -> 0.03 on the synthetic room (mapping only, 100
+    # frames): Comp 3.69 -> 3.43 cm, Comp-ratio 78.2 -> 81.5 %, extraction 1.4 -> 5.4 s
+    voxel: float = 0.03
     cull: bool = True
     depth_tol: float = 0.1  # metres behind the observed surface still counted as seen
     chunk: int = 65536

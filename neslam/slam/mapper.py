@@ -17,8 +17,9 @@ from dataclasses import dataclass, field
 import torch
 
 from neslam.geometry import pixel_rays
-from neslam.render import render_rays, sample_along_rays
+from neslam.render import sample_along_rays
 from neslam.render.losses import color_l1, depth_nll_loss, eikonal_loss
+from neslam.render.volume import composite, query_samples
 from neslam.slam.keyframes import Keyframe
 
 
@@ -94,8 +95,23 @@ def projective_sdf_target(t: torch.Tensor, depth: torch.Tensor, band: float,
     return torch.clamp(d - t, max=truncation), t < d + band
 
 
+SDF_KEYS = ("sdf_coarse", "sdf_mid", "sdf")
+
+
+def sdf_l1_sum(q: dict, t: torch.Tensor, depth: torch.Tensor, band: float,
+               truncation: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Summed L1 of the coarse, mid and fine SDF of ``q`` (a query at the ``(P, K)`` samples
+    ``t``) against :func:`projective_sdf_target`, and the number of supervised samples."""
+    target, seen = projective_sdf_target(t, depth, band, truncation)
+    target, seen = target.reshape(-1), seen.reshape(-1)
+    loss = 0.0
+    for key in SDF_KEYS:
+        loss = loss + torch.where(seen, (q[key] - target).abs(), torch.zeros_like(target)).sum()
+    return loss, seen.sum()
+
+
 def sdf_supervision(field, origins, dirs, t, depth, band: float) -> torch.Tensor:
-    """L1 of the coarse, mid and fine SDF against :func:`projective_sdf_target`.
+    """Mean L1 of the coarse, mid and fine SDF against :func:`projective_sdf_target`.
 
     Not in the paper, which uses rendering losses only. Its decoders here were pretrained
     with exactly this L1 on all three levels (neslam.field.pretrain), and with rendering
@@ -103,16 +119,9 @@ def sdf_supervision(field, origins, dirs, t, depth, band: float) -> torch.Tensor
     error after 60 iterations, most seeds never leaving "opaque everywhere"), so this term
     is what lets a few CPU iterations build a usable map, as in Co-SLAM / ESLAM.
     """
-    trunc = field.cfg.truncation
-    target, seen = projective_sdf_target(t, depth, band, trunc)
-    x = (origins[:, None, :] + t[..., None] * dirs[:, None, :]).reshape(-1, 3)
-    q = field.query(x, "fine")
-    target, seen = target.reshape(-1), seen.reshape(-1)
-    n = seen.sum().clamp_min(1)
-    loss = 0.0
-    for key in ("sdf_coarse", "sdf_mid", "sdf"):
-        loss = loss + torch.where(seen, (q[key] - target).abs(), torch.zeros_like(target)).sum()
-    return loss / n
+    q = query_samples(field, origins, dirs, t, "fine")
+    loss, n = sdf_l1_sum(q, t, depth, band, field.cfg.truncation)
+    return loss / n.clamp_min(1)
 
 
 def stage_of(it: int, iters: int, mid_ratio: float, fine_ratio: float) -> str:
@@ -188,8 +197,13 @@ class Mapper:
                                   prior_depth=rays.depth, prior_std=sample_std,
                                   generator=self.gen_dev, perturb=True)
         n = min(m.n_pixels, n_all)
+        k = min(m.sdf_rays, n_all) if m.sdf_weight > 0 and m.sdf_rays > 0 else 0
         rays_r, t = rays.head(n), t_all[:n]
-        out = render_rays(self.field, rays_r.origins, rays_r.dirs, t, stage)
+        # One decoding serves the rendering and the SDF supervision of the same samples; the
+        # supervision needs the fine SDF even in the mid stage, which renders sdf_mid from it.
+        q = query_samples(self.field, rays_r.origins, rays_r.dirs, t,
+                          "color" if stage == "color" else ("fine" if k else stage))
+        out = composite(self.field, q, t, rays_r.dirs, stage)
         # A ray that stops at its first sample has S_hat^2 ~ 0, and (D_hat - D)^2 / S_hat^2
         # then swamps every other term; the variance floor keeps the NLL a bounded weighted L2.
         v_min = m.min_render_std ** 2
@@ -197,16 +211,25 @@ class Mapper:
                              rays_r.std)
         parts = {"depth_fine": l_f}
         loss = l_f
-        if m.sdf_weight > 0 and m.sdf_rays > 0:
-            k = min(m.sdf_rays, n_all)
+        if k:
+            trunc = self.field.cfg.truncation
             d_k = rays.depth[:k]
             # uniform over the whole observed segment: the render samples crowd the surface
             # and leave most of the free-space grid vertices unsupervised
             u = torch.rand(k, m.sdf_samples, generator=self.gen_cpu).to(d_k)
             t_free = r.near + u * (d_k[:, None] + m.sdf_band - r.near)
-            t_s = torch.cat([t_free, t_all[:k].detach()], dim=1)
-            l_s = sdf_supervision(self.field, rays.origins[:k], rays.dirs[:k], t_s, d_k,
-                                  m.sdf_band)
+            q_free = query_samples(self.field, rays.origins[:k], rays.dirs[:k], t_free, "fine")
+            total, count = sdf_l1_sum(q_free, t_free, d_k, m.sdf_band, trunc)
+            j = min(k, n)  # supervised rays whose render samples are already decoded
+            q_r = {key: q[key].view(n, -1)[:j].reshape(-1) for key in SDF_KEYS}
+            s_r, c_r = sdf_l1_sum(q_r, t[:j], d_k[:j], m.sdf_band, trunc)
+            total, count = total + s_r, count + c_r
+            if k > n:
+                t_x = t_all[n:k].detach()
+                q_x = query_samples(self.field, rays.origins[n:k], rays.dirs[n:k], t_x, "fine")
+                s_x, c_x = sdf_l1_sum(q_x, t_x, d_k[n:], m.sdf_band, trunc)
+                total, count = total + s_x, count + c_x
+            l_s = total / count.clamp_min(1)
             loss = loss + m.sdf_weight * l_s
             parts["sdf"] = l_s
         if stage == "color":

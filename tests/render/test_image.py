@@ -66,6 +66,25 @@ def test_render_image_chunk_invariant_and_prior():
     assert (c["depth"] - prior).abs().max() < 0.02
 
 
+def test_render_image_with_holes_renders_each_ray_as_alone():
+    """A prior with holes: hole pixels render as with no prior at all, the others as with a
+    complete prior (the rendered-prior passes run on the hole rays only)."""
+    field = TiltedPlaneField()
+    prior = analytic_depth(field, INTR) + 0.01
+    holes = torch.zeros_like(prior, dtype=torch.bool)
+    holes[3:9, 4:12] = True
+    holes[20, 30] = True
+    std = torch.full_like(prior, 0.02)
+    a = render_image(field, torch.eye(4), INTR, 0.1, 6.0, chunk=100,
+                     prior_depth=torch.where(holes, 0.0, prior), prior_std=std)
+    none = render_image(field, torch.eye(4), INTR, 0.1, 6.0, chunk=100)
+    full = render_image(field, torch.eye(4), INTR, 0.1, 6.0, chunk=100, prior_depth=prior,
+                        prior_std=std)
+    for k in a:
+        torch.testing.assert_close(a[k][holes], none[k][holes], atol=1e-5, rtol=0)
+        torch.testing.assert_close(a[k][~holes], full[k][~holes], atol=1e-5, rtol=0)
+
+
 def test_render_image_bad_input():
     field = TiltedPlaneField()
     with pytest.raises(ShapeError):

@@ -148,3 +148,59 @@ def test_sdf_rays_beyond_rendered_pixels(fitted, fast_cfg):
     assert parts_b["depth_fine"] == pytest.approx(parts["depth_fine"], rel=1e-5)
     cfg_off = fast_cfg("mapping.n_pixels=64", "mapping.sdf_rays=256", "mapping.sdf_weight=0")
     assert Mapper(field, cfg_off, 0).rays_per_iter() == 64
+
+
+def reference_mapping_loss(mapper, rays, stage):
+    """Mapper.loss rebuilt from the public parts, decoding render and SDF samples apart (as
+    the mapper did before it shared one decoding between them); same random draws."""
+    from neslam.render import render_rays, sample_along_rays
+    from neslam.render.losses import color_l1, depth_nll_loss, eikonal_loss
+    from neslam.slam.mapper import sdf_supervision
+
+    r, m, f = mapper.cfg.render, mapper.cfg.mapping, mapper.field
+    near = torch.full((len(rays),), r.near)
+    t_all = sample_along_rays(near, torch.full_like(near, r.far), r.n_strat, r.n_surface,
+                              prior_depth=rays.depth,
+                              prior_std=rays.std.clamp(min=r.surface_std_min),
+                              generator=mapper.gen_dev, perturb=True)
+    n, k = min(m.n_pixels, len(rays)), min(m.sdf_rays, len(rays))
+    head = rays.head(n)
+    out = render_rays(f, head.origins, head.dirs, t_all[:n], stage)
+    v_min = m.min_render_std ** 2
+    loss = depth_nll_loss(out["depth"], out["var"].clamp_min(v_min), head.depth, head.std)
+    u = torch.rand(k, m.sdf_samples, generator=mapper.gen_cpu)
+    d_k = rays.depth[:k]
+    t_s = torch.cat([r.near + u * (d_k[:, None] + m.sdf_band - r.near), t_all[:k]], 1)
+    loss = loss + m.sdf_weight * sdf_supervision(f, rays.origins[:k], rays.dirs[:k], t_s, d_k,
+                                                 m.sdf_band)
+    if stage == "color":
+        loss = loss + depth_nll_loss(out["depth_coarse"], out["var_coarse"].clamp_min(v_min),
+                                     head.depth, head.std)
+        loss = loss + m.color_weight * color_l1(out["color"], head.color)
+        e = min(m.eikonal_points, n)
+        w = torch.rand(e, generator=mapper.gen_cpu) * 2 - 1
+        x = head.origins[:e] + head.dirs[:e] * (head.depth[:e] + f.cfg.truncation * w)[:, None]
+        loss = loss + m.eikonal_weight * eikonal_loss(f, x)
+    return loss
+
+
+@pytest.mark.parametrize("sdf_rays", [32, 64, 128])  # fewer, as many and more than rendered
+@pytest.mark.parametrize("stage", ["mid", "fine", "color"])
+def test_shared_decoding_matches_separate_render_and_sdf_terms(fitted, fast_cfg, stage,
+                                                               sdf_rays):
+    import copy
+
+    kf = fitted["kf"]
+    cfg = fast_cfg("mapping.n_pixels=64", f"mapping.sdf_rays={sdf_rays}")
+    field = copy.deepcopy(fitted["field"])
+    rays = sample_window_rays([kf], max(64, sdf_rays), torch.Generator().manual_seed(3))
+    params = [g.feat for g in field.grids.values()]
+    got, _ = Mapper(field, cfg, 5).loss(rays, stage)
+    ref = reference_mapping_loss(Mapper(field, cfg, 5), rays, stage)
+    torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-6)
+    g_got = torch.autograd.grad(got, params, allow_unused=True)
+    g_ref = torch.autograd.grad(ref, params, allow_unused=True)
+    for a, b in zip(g_got, g_ref):
+        assert (a is None) == (b is None)
+        if a is not None:
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-7)
