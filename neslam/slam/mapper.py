@@ -218,18 +218,18 @@ class Mapper:
             # and leave most of the free-space grid vertices unsupervised
             u = torch.rand(k, m.sdf_samples, generator=self.gen_cpu).to(d_k)
             t_free = r.near + u * (d_k[:, None] + m.sdf_band - r.near)
-            q_free = query_samples(self.field, rays.origins[:k], rays.dirs[:k], t_free, "fine")
-            total, count = sdf_l1_sum(q_free, t_free, d_k, m.sdf_band, trunc)
             j = min(k, n)  # supervised rays whose render samples are already decoded
-            q_r = {key: q[key].view(n, -1)[:j].reshape(-1) for key in SDF_KEYS}
-            s_r, c_r = sdf_l1_sum(q_r, t[:j], d_k[:j], m.sdf_band, trunc)
-            total, count = total + s_r, count + c_r
+            # (query, samples, depth) of: the free-space samples, the decoded render samples,
+            # and the render samples of supervised rays past the rendered prefix
+            groups = [(query_samples(self.field, rays.origins[:k], rays.dirs[:k], t_free,
+                                     "fine"), t_free, d_k),
+                      ({key: q[key].view(n, -1)[:j].reshape(-1) for key in SDF_KEYS},
+                       t[:j], d_k[:j])]
             if k > n:
-                t_x = t_all[n:k].detach()
-                q_x = query_samples(self.field, rays.origins[n:k], rays.dirs[n:k], t_x, "fine")
-                s_x, c_x = sdf_l1_sum(q_x, t_x, d_k[n:], m.sdf_band, trunc)
-                total, count = total + s_x, count + c_x
-            l_s = total / count.clamp_min(1)
+                groups.append((query_samples(self.field, rays.origins[n:k], rays.dirs[n:k],
+                                             t_all[n:k], "fine"), t_all[n:k], d_k[n:]))
+            sums = [sdf_l1_sum(q_g, t_g, d_g, m.sdf_band, trunc) for q_g, t_g, d_g in groups]
+            l_s = sum(s for s, _ in sums) / sum(c for _, c in sums).clamp_min(1)
             loss = loss + m.sdf_weight * l_s
             parts["sdf"] = l_s
         if stage == "color":
