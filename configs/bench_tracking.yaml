@@ -30,3 +30,9 @@ methods:
   - {name: "w/o ICP loss", type: neslam,
      set: ["tracking.selector=keypoints", "tracking.icp_weight=0",
            "tracking.init_from_keypoints=false", "output.mesh=false"]}
+  # the same two trackers started from OpenCV RGB-D odometry instead of constant velocity
+  - {name: "random pixels + odometry prior", type: neslam,
+     set: ["tracking.selector=random", "tracking.motion_prior=odometry", "output.mesh=false"]}
+  - {name: "keypoints + odometry prior", type: neslam,
+     set: ["tracking.selector=keypoints", "tracking.motion_prior=odometry",
+           "tracking.init_from_keypoints=false", "output.mesh=false"]}

@@ -42,6 +42,8 @@ tracking:
   min_valid_pixels: 30
   lr_decay: 1.0
   lr_trans_ratio: 1.0
+  motion_prior: velocity
+  average_iters: 0
   selector: random
   n_keypoints: 48
   min_keypoints: 12

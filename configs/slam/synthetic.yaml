@@ -1,5 +1,10 @@
 # Synthetic rooms of `neslam synth` (TUM layout, noisy + clean depth, GT mesh).
 inherit: default.yaml
 dataset: synthetic
+tracking:
+  # start each frame from OpenCV RGB-D odometry: ATE 2.32 / 1.86 cm and RPE-30 rotation
+  # 0.90 / 0.94 deg (seeds 0 / 1, 100-frame room) against 3.25 / 2.73 cm and 1.85 / 1.81 deg
+  # from the constant-velocity guess
+  motion_prior: odometry
 mapping:
   window: 5

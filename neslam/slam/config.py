@@ -94,6 +94,13 @@ class TrackingConfig:
     # iteration, i.e. 1 cm per 0.57 deg at lr 1e-2, far more translation than a hand-held
     # camera makes in 1/30 s
     lr_trans_ratio: float = 1.0
+    # the pose kept is the mean (in the tangent space of the start pose) of the last
+    # average_iters iterates; 0 = the last iterate
+    average_iters: int = 0
+    # where each frame's optimisation starts: "velocity" (constant-velocity model) or
+    # "odometry" (OpenCV dense RGB-D odometry from the previous frame, checked against the
+    # velocity guess with the jump limits above; neslam.slam.motion_prior)
+    motion_prior: str = "velocity"
     # --- keypoint tracking (Sec. III-D/E) ---------------------------------------------------
     # "random": n_pixels uniform valid-depth pixels redrawn every iteration, L_D_v + l1 L_c
     # (NICE-SLAM's tracker, the core's baseline); "keypoints": the frame's detected keypoints
@@ -293,6 +300,8 @@ class SLAMConfig:
         _check_range("tracking.min_valid_pixels", t.min_valid_pixels, 1, 1_000_000)
         _check_range("tracking.lr_decay", t.lr_decay, 0, 1, lo_open=True)
         _check_choice("tracking.selector", t.selector, ("random", "keypoints"))
+        _check_range("tracking.average_iters", t.average_iters, 0, t.iters)
+        _check_choice("tracking.motion_prior", t.motion_prior, ("velocity", "odometry"))
         _check_range("tracking.n_keypoints", t.n_keypoints, 1, 100_000)
         _check_range("tracking.min_keypoints", t.min_keypoints, 0, t.n_keypoints)
         _check_range("tracking.keypoint_threshold", t.keypoint_threshold, 0, 1)

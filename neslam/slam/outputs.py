@@ -197,7 +197,11 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         "failed_frames": [[i, r] for i, r in st.failures],
         "lr": cfg.tracking_lr(),
         "selector": cfg.tracking.selector,
+        "motion_prior": cfg.tracking.motion_prior,
     }
+    if getattr(slam, "odometry", None) is not None:
+        metrics["tracking"]["odometry_failed_frames"] = list(slam.odometry.failures)
+        metrics["tracking"]["odometry_s"] = slam.odometry.seconds
     if getattr(slam, "keypoints", None) is not None:
         metrics["tracking"]["keypoints"] = slam.keypoints.summary()
     metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,

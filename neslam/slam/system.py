@@ -87,6 +87,7 @@ class NeSLAM:
         self.field = None
         self.out: RunFolder | None = None
         self.keypoints = None  # KeypointFrontend in keypoint-tracking mode
+        self.odometry = None  # OdometryPrior with tracking.motion_prior=odometry
 
     # --- set-up ------------------------------------------------------------------------------
     def _make_field(self, points_w: torch.Tensor, pose: torch.Tensor):
@@ -205,6 +206,11 @@ class NeSLAM:
             from neslam.slam.keypoint_tracking import KeypointFrontend
 
             self.keypoints = KeypointFrontend(cfg, self.device)
+        if cfg.tracking.motion_prior == "odometry" and not cfg.mapping_only:
+            from neslam.slam.motion_prior import OdometryPrior
+
+            self.odometry = OdometryPrior(cfg.tracking.max_translation,
+                                          cfg.tracking.max_rotation_deg)
         t_start = time.perf_counter()
         self._frames(dataset, gt)
         wall = time.perf_counter() - t_start
@@ -234,6 +240,11 @@ class NeSLAM:
                 elif st.poses and not cfg.mapping_only:
                     guess = constant_velocity(st.poses[-1], st.poses[-2] if len(st.poses) > 1
                                               else None)
+                    if self.odometry is not None:
+                        guess, ok = self.odometry.guess(frame, guess)
+                        if not ok and self.odometry.failures[-1:] == [frame.index]:
+                            self._note(f"frame {frame.index}: RGB-D odometry failed or jumped; "
+                                       f"constant-velocity guess used")
                     if st.mapped == 0:
                         pose = guess  # nothing mapped yet: nothing to track against
                     else:
@@ -241,6 +252,8 @@ class NeSLAM:
                     kf.pose = pose.to(self.device).float()
                 if det is not None:
                     self.keypoints.remember(det, kf.pose)
+                if self.odometry is not None:
+                    self.odometry.remember(frame, pose)
                 st.stamps.append(float(frame.timestamp))
                 st.poses.append(pose.double().cpu())
                 st.indices.append(i)

@@ -204,6 +204,7 @@ class Tracker:
         first = last = math.nan
         reason = "ok"
         it = 0
+        tail_sum, tail_n = torch.zeros_like(param.delta), 0
         for it in range(c.iters):
             # geometric decay from lr to lr * lr_decay over the iterations
             frac = it / max(c.iters - 1, 1)
@@ -223,10 +224,18 @@ class Tracker:
                 break
             param.delta.grad = grad
             opt.step()
+            if it >= c.iters - c.average_iters:
+                tail_sum += param.delta.detach()
+                tail_n += 1
         n_done = it + 1 if c.iters else 0
         # The last iterate, not the lowest-loss one: pixels are redrawn every iteration, so
         # the lowest loss mostly marks the easiest pixel draw, often an early pose.
         with torch.no_grad():
+            if tail_n:
+                # Adam moves every coordinate by about lr per iteration whatever the
+                # gradient size, so with few iterations and redrawn pixels the last iterate
+                # jitters around the optimum; the mean of the last ones sits closer to it
+                param.delta.copy_(tail_sum / tail_n)
             pose = param()[0].detach().clone()
         if reason == "ok" and math.isfinite(first) and last > c.max_loss_ratio * first:
             reason = "diverged"

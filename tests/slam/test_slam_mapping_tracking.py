@@ -204,3 +204,39 @@ def test_shared_decoding_matches_separate_render_and_sdf_terms(fitted, fast_cfg,
         assert (a is None) == (b is None)
         if a is not None:
             torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-7)
+
+
+def _toy_track(loss_fn, iters, average, lr, seed=0):
+    """Tracker.track on a loss of the pose alone (no map): ``loss_fn(T (4, 4), it)``."""
+    from neslam.slam.config import SLAMConfig
+
+    cfg = SLAMConfig()
+    cfg.tracking.iters, cfg.tracking.average_iters = iters, average
+    cfg.validate()
+    tracker = Tracker(cfg, lr=lr, seed=seed)
+    calls = iter(range(10**6))
+    tracker.loss = lambda field, target, uv, T: loss_fn(T, next(calls))
+    target = TrackTarget(torch.zeros(4, 4, 3), torch.ones(4, 4), torch.ones(4, 4), torch.eye(3))
+    return tracker.track(None, target, torch.eye(4), lambda n: torch.zeros(n, 2))
+
+
+def test_average_iters_returns_the_mean_of_the_last_iterates():
+    # a constant gradient makes every Adam step -lr, so iterate k sits at -k lr (to within
+    # the small rotation steps the translation's coupling through exp(delta) causes)
+    lr, n = 1e-3, 8
+    a = torch.tensor([1.0, -2.0, 0.5])
+    for k, expect in ((0, n), (1, n), (4, (5 + 6 + 7 + 8) / 4), (n, (n + 1) / 2)):
+        res = _toy_track(lambda T, it: (a * T[:3, 3]).sum(), n, k, lr)
+        assert res.ok, res.reason
+        torch.testing.assert_close(res.pose[:3, 3], -lr * expect * a.sign(), rtol=0.02,
+                                   atol=0)
+
+
+def test_average_iters_above_iters_is_refused():
+    from neslam.errors import ConfigError
+    from neslam.slam.config import SLAMConfig
+
+    cfg = SLAMConfig()
+    cfg.tracking.average_iters = cfg.tracking.iters + 1
+    with pytest.raises(ConfigError, match="tracking.average_iters"):
+        cfg.validate()

@@ -136,3 +136,16 @@ def test_cli_run_and_bad_override(tiny_room, fast_overrides, tmp_path, capsys):
     assert rc == 2
     assert "mapping.iters" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_odometry_motion_prior_run_falls_back_on_a_blank_frame(tiny_room, fast_cfg, tmp_path):
+    ds = Edited(open_dataset(tiny_room, max_frames=5), blank={2})
+    cfg = fast_cfg("tracking.motion_prior=odometry", "output.n_renders=0", "output.mesh=false")
+    m = NeSLAM(cfg).run(ds, tmp_path / "r")
+    assert m["tracking"]["motion_prior"] == "odometry"
+    assert 2 in m["tracking"]["odometry_failed_frames"]
+    assert "frame 2: RGB-D odometry failed" in (tmp_path / "r" / "log.txt").read_text()
+    _, poses = read_tum_trajectory(tmp_path / "r" / "trajectory.txt")
+    assert len(poses) == 5 and np.isfinite(poses).all()
+    # the clean frames do get the odometry guess
+    assert len(m["tracking"]["odometry_failed_frames"]) < 4

@@ -1,0 +1,66 @@
+"""Where tracking starts: the constant-velocity guess, or frame-to-frame RGB-D odometry.
+
+Tracking against the neural map only converges from within a few degrees of the answer. On
+hand-held real sequences (TUM fr1) the rotation changes faster than a constant-velocity model
+follows, so the guess can be pushed into the basin by OpenCV's dense RGB-D odometry
+(:mod:`neslam.baselines.dense_odometry`) between the previous and the current frame. The map
+then refines that guess; the odometry never decides a pose by itself.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from neslam.data.frame import RGBDFrame
+from neslam.geometry import orthonormalize
+from neslam.slam.tracker import pose_distance
+
+
+class OdometryPrior:
+    """``guess(frame, cv_guess) -> (T_wc (4, 4), ok)``; ``remember(frame, pose)`` after tracking.
+
+    The odometry result is only taken when it lies within the tracker's jump limits of the
+    constant-velocity guess (a wrong odometry match would otherwise drag the pose away).
+    """
+
+    def __init__(self, max_translation: float, max_rotation_deg: float):
+        self.max_translation = max_translation
+        self.max_rotation_deg = max_rotation_deg
+        self.prev: tuple[RGBDFrame, np.ndarray] | None = None
+        self.odom = None
+        self.K = None
+        self.failures: list[int] = []
+        self.seconds = 0.0
+
+    def guess(self, frame: RGBDFrame, cv_guess: torch.Tensor) -> tuple[torch.Tensor, bool]:
+        from neslam.baselines.dense_odometry import (
+            DenseOdometryConfig,
+            make_odometry,
+            relative_transform,
+        )
+
+        if self.prev is None:
+            return cv_guess, False
+        K = frame.intrinsics.matrix()
+        if self.odom is None or not np.allclose(K, self.K):
+            self.odom, self.K = make_odometry(DenseOdometryConfig(), K), K
+        prev_frame, prev_pose = self.prev
+        t0 = time.perf_counter()
+        rel = relative_transform(self.odom, prev_frame, frame)  # prev camera -> this camera
+        self.seconds += time.perf_counter() - t0
+        if rel is None:
+            self.failures.append(frame.index)
+            return cv_guess, False
+        T = orthonormalize(torch.from_numpy(prev_pose @ np.linalg.inv(rel)))
+        T = T.to(cv_guess)
+        dt, dr = pose_distance(cv_guess, T)
+        if dt > self.max_translation or dr > self.max_rotation_deg:
+            self.failures.append(frame.index)
+            return cv_guess, False
+        return T, True
+
+    def remember(self, frame: RGBDFrame, pose: torch.Tensor) -> None:
+        self.prev = (frame, pose.detach().double().cpu().numpy())

@@ -1,0 +1,76 @@
+"""OdometryPrior: where tracking starts with tracking.motion_prior=odometry."""
+
+import numpy as np
+import pytest
+import torch
+
+from neslam.data.detect import open_dataset
+from neslam.errors import ConfigError
+from neslam.slam.config import SLAMConfig
+from neslam.slam.motion_prior import OdometryPrior
+from neslam.slam.tracker import pose_distance
+
+
+@pytest.fixture(scope="module")
+def tum_pair():
+    from tests.conftest import tum_rpy_root
+
+    root = tum_rpy_root()
+    if not (root / "rgb.txt").is_file():
+        pytest.skip(f"TUM fr1/rpy sample not found at {root}")
+    ds = open_dataset(root, resolution=(320, 240))
+    gt = ds.gt_poses()
+    # frames 3 apart in the fast-rotating part: the static guess is off by degrees
+    i, j = 60, 63
+    return ds[i], ds[j], torch.from_numpy(gt[i]), torch.from_numpy(gt[j])
+
+
+def test_odometry_guess_is_closer_to_ground_truth_than_the_static_guess(tum_pair):
+    prev, cur, T_prev, T_cur = tum_pair
+    prior = OdometryPrior(max_translation=0.15, max_rotation_deg=15.0)
+    prior.remember(prev, T_prev)
+    guess, ok = prior.guess(cur, T_prev.clone())
+    assert ok and prior.failures == []
+    dt0, dr0 = pose_distance(T_cur, T_prev)
+    dt, dr = pose_distance(T_cur, guess)
+    assert dr0 > 1.5  # the pair really moves
+    assert dr < 0.35 * dr0 and dr < 1.0
+    assert dt < 0.02
+    assert torch.allclose(guess[:3, :3] @ guess[:3, :3].T, torch.eye(4, dtype=guess.dtype)[:3, :3],
+                          atol=1e-6)
+
+
+def test_odometry_guess_outside_the_jump_limits_keeps_the_velocity_guess(tum_pair):
+    prev, cur, T_prev, _ = tum_pair
+    prior = OdometryPrior(max_translation=1e-4, max_rotation_deg=1e-3)
+    prior.remember(prev, T_prev)
+    cv_guess = T_prev.clone()
+    guess, ok = prior.guess(cur, cv_guess)
+    assert not ok and prior.failures == [cur.index]
+    assert torch.equal(guess, cv_guess)
+
+
+def test_first_frame_has_no_odometry(tum_pair):
+    _, cur, T_prev, _ = tum_pair
+    prior = OdometryPrior(0.15, 15.0)
+    guess, ok = prior.guess(cur, T_prev)
+    assert not ok and torch.equal(guess, T_prev) and prior.failures == []
+
+
+def test_motion_prior_config_value_is_checked():
+    cfg = SLAMConfig()
+    cfg.tracking.motion_prior = "imu"
+    with pytest.raises(ConfigError, match="tracking.motion_prior"):
+        cfg.validate()
+
+
+def test_textureless_flat_frame_falls_back(tum_pair):
+    prev, cur, T_prev, _ = tum_pair
+    import dataclasses
+
+    blank = dataclasses.replace(cur, color=np.zeros_like(cur.color),
+                                depth=np.zeros_like(cur.depth))
+    prior = OdometryPrior(0.15, 15.0)
+    prior.remember(prev, T_prev)
+    guess, ok = prior.guess(blank, T_prev)
+    assert not ok and torch.equal(guess, T_prev) and prior.failures == [cur.index]
