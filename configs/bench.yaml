@@ -39,7 +39,8 @@ methods:
   # The neural system, when neslam.slam is importable, and the Table VI ablations as
   # config overrides; a flag the system does not have yet gives a "not available" row.
   - {name: neslam, type: neslam, datasets: [synth_room, tum_fr1_rpy]}
-  - {name: "neslam + odometry prior", type: neslam, set: ["tracking.motion_prior=odometry"],
+  # the synthetic and TUM presets start tracking from RGB-D odometry; this row does not
+  - {name: "neslam, velocity guess", type: neslam, set: ["tracking.motion_prior=velocity"],
      datasets: [synth_room, tum_fr1_rpy]}
   - {name: "neslam + D_theta", type: neslam, set: ["prior.kind=learned"], datasets: [synth_room]}
   - {name: "w/o D_theta", type: neslam, set: ["prior.kind=sensor"], datasets: [synth_room]}

@@ -30,9 +30,9 @@ methods:
   - {name: "w/o ICP loss", type: neslam,
      set: ["tracking.selector=keypoints", "tracking.icp_weight=0",
            "tracking.init_from_keypoints=false", "output.mesh=false"]}
-  # the same two trackers started from OpenCV RGB-D odometry instead of constant velocity
-  - {name: "random pixels + odometry prior", type: neslam,
-     set: ["tracking.selector=random", "tracking.motion_prior=odometry", "output.mesh=false"]}
-  - {name: "keypoints + odometry prior", type: neslam,
-     set: ["tracking.selector=keypoints", "tracking.motion_prior=odometry",
-           "tracking.init_from_keypoints=false", "output.mesh=false"]}
+  # The synthetic and TUM presets start each frame from RGB-D odometry (so do the rows
+  # above); the same two trackers from the constant-velocity guess instead:
+  - {name: "random pixels, velocity guess", type: neslam,
+     set: ["tracking.selector=random", "tracking.motion_prior=velocity", "output.mesh=false"]}
+  - {name: "keypoints, velocity guess", type: neslam,
+     set: ["tracking.selector=keypoints", "tracking.motion_prior=velocity", "output.mesh=false"]}

@@ -82,7 +82,8 @@ class TrackingConfig:
     edge: int = 8  # pixels ignored at the border (undistortion / depth-edge artefacts)
     # failure detection: the optimised pose is rejected (motion model used instead) when
     # the loss is non-finite, ends above `max_loss_ratio` x its start, or the pose jumps more
-    # than these from the constant-velocity guess.
+    # than these from the guess it started from (constant velocity, odometry or keypoints);
+    # an odometry guess itself must lie within them of the constant-velocity guess.
     max_loss_ratio: float = 3.0
     max_translation: float = 0.15  # metres
     max_rotation_deg: float = 15.0

@@ -156,6 +156,7 @@ class NeSLAM:
     def _track(self, frame: RGBDFrame, kf: Keyframe, guess: torch.Tensor,
                det=None) -> torch.Tensor:
         fld = self._track_field if self.cfg.mode == "parallel" else self.field
+        guess = guess.to(self.device)  # the trajectory is kept on the CPU
         kps = icp = None
         if det is not None:
             if self.cfg.tracking.init_from_keypoints:
@@ -166,7 +167,7 @@ class NeSLAM:
                 else:
                     self.keypoints.init_failures.append(frame.index)
                     self._note(f"frame {frame.index}: keypoint initialisation failed ({n_inl} "
-                               f"matches); constant-velocity guess used")
+                               f"matches); motion-model guess used")
             kps, icp = self.keypoints.target_parts(det, frame.index)
             if kps is None:
                 self._note(f"frame {frame.index}: {det.track_uv.shape[0]} keypoints with depth "
