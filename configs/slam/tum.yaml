@@ -4,8 +4,10 @@ dataset: tum
 render:
   far: 5.0
 tracking:
-  # fr1 hand-held rotations outrun the constant-velocity guess (random pixels lose track:
-  # 37 cm ATE on tum_fr1_rpy_200); from RGB-D odometry the map only corrects, so a small lr
+  # fr1 hand-held rotations outrun the constant-velocity guess. Random pixels on
+  # tum_fr1_rpy_200 (320x240): ATE 37.1 cm / RPE-30 rotation 20.1 deg from that guess;
+  # 5.10 cm / 3.42 deg from RGB-D odometry at this lr (6.73 cm at 5e-4). OpenCV odometry
+  # alone scores 3.78 cm here: the map's correction still adds error on this sequence.
   motion_prior: odometry
   lr: 0.00025
 mapping:
