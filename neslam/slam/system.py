@@ -243,7 +243,7 @@ class NeSLAM:
                                               else None)
                     if self.odometry is not None:
                         guess, ok = self.odometry.guess(frame, guess)
-                        if not ok and self.odometry.failures[-1:] == [frame.index]:
+                        if not ok:  # the previous frame is always remembered here
                             self._note(f"frame {frame.index}: RGB-D odometry failed or jumped; "
                                        f"constant-velocity guess used")
                     if st.mapped == 0:
