@@ -30,17 +30,45 @@ def lattice_range(bounds: torch.Tensor, voxel: float) -> tuple[list[int], list[i
     return i0, dims
 
 
+# Corner offsets (x, y, z) of a lattice cell, in the order the weights below are built.
+_CORNERS = [(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
+
+
 def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     """Sample ``(1, C, Dz, Dy, Dx)`` at vertex coordinates ``u`` ``(N, 3)`` (x, y, z) -> ``(N, C)``.
 
     ``u = 0`` is the first vertex and ``u = D - 1`` the last; outside that range the border
     value is returned (callers mask such points).
+
+    The same values and derivatives as ``F.grid_sample(..., align_corners=True,
+    padding_mode="border")``, written as a gather of the 8 cell corners: on the CPU the
+    backward of ``grid_sample`` scatters point by point and took ~60 % of a mapping step,
+    while the gather's backward is a row-wise ``index_add`` (about 3x faster end to end).
+    Every op here has a derivative of any order (the Eikonal term needs the second).
     """
+    if u.dim() != 2 or u.shape[-1] != 3:
+        raise ShapeError(f"trilinear query must be (N, 3), got {tuple(u.shape)}")
+    C = volume.shape[1]
     dz, dy, dx = volume.shape[-3:]
-    size = u.new_tensor([dx - 1, dy - 1, dz - 1])
-    g = (2.0 * u / size - 1.0).view(1, -1, 1, 1, 3)
-    out = F.grid_sample(volume, g, mode="bilinear", padding_mode="border", align_corners=True)
-    return out.view(volume.shape[1], -1).t()
+    hi = u.new_tensor([dx - 1, dy - 1, dz - 1])
+    u = torch.minimum(torch.maximum(u, torch.zeros_like(hi)), hi)
+    # the cell's first corner; clamped so a point on the last vertex uses the last cell
+    i0 = torch.minimum(u.detach().floor(), hi - 1)
+    f = u - i0
+    i0 = i0.long()
+    base = (i0[:, 2] * dy + i0[:, 1]) * dx + i0[:, 0]
+    offs = torch.tensor([(z * dy + y) * dx + x for x, y, z in _CORNERS], device=u.device)
+    idx = (base[:, None] + offs).reshape(-1)
+    # channel-last copy: each gathered corner is then one contiguous row of C features
+    table = volume.reshape(C, -1).t().contiguous()
+    vals = table.index_select(0, idx).view(-1, 8, C)
+    fx, fy, fz = f.unbind(-1)
+    wx = torch.stack([1 - fx, fx], -1)
+    wy = torch.stack([1 - fy, fy], -1)
+    wz = torch.stack([1 - fz, fz], -1)
+    w = (wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]).reshape(-1, 8, 1)
+    # an elementwise product and sum: a batched (1 x 8) @ (8 x C) matmul is ~5x slower here
+    return (vals * w.to(vals.dtype)).sum(1)
 
 
 class FeatureGrid(nn.Module):

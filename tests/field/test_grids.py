@@ -1,5 +1,7 @@
 import numpy as np
+import pytest
 import torch
+import torch.nn.functional as F
 
 from neslam.field.grids import FeatureGrid, lattice_range, trilinear
 
@@ -27,6 +29,44 @@ def test_trilinear_matches_brute_force():
     got = trilinear(vol, u).numpy()
     ref = brute_trilinear(vol[0].numpy(), u.numpy())
     np.testing.assert_allclose(got, ref, atol=1e-10)
+
+
+def grid_sample_trilinear(vol: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """PyTorch's own border-padded trilinear lookup, the reference for values and gradients."""
+    dz, dy, dx = vol.shape[-3:]
+    g = (2.0 * u / u.new_tensor([dx - 1, dy - 1, dz - 1]) - 1.0).view(1, -1, 1, 1, 3)
+    out = F.grid_sample(vol, g, mode="bilinear", padding_mode="border", align_corners=True)
+    return out.view(vol.shape[1], -1).t()
+
+
+def test_trilinear_matches_grid_sample_values_and_gradients():
+    torch.manual_seed(0)
+    vol = torch.randn(1, 4, 5, 6, 7, dtype=torch.float64, requires_grad=True)
+    # inside, and outside on every side (border padding: constant value, zero gradient)
+    u = torch.rand(300, 3, dtype=torch.float64) * 9.0 - 1.5
+    u.requires_grad_(True)
+    got, ref = trilinear(vol, u), grid_sample_trilinear(vol, u)
+    torch.testing.assert_close(got, ref, atol=1e-12, rtol=0)
+    w = torch.randn_like(got)
+    g_got = torch.autograd.grad((got * w).sum(), [vol, u])
+    g_ref = torch.autograd.grad((ref * w).sum(), [vol, u])
+    for a, b in zip(g_got, g_ref):
+        torch.testing.assert_close(a, b, atol=1e-10, rtol=0)
+
+
+def test_trilinear_gradcheck_first_and_second_order():
+    # the Eikonal term differentiates the SDF's spatial gradient again (w.r.t. the grid)
+    torch.manual_seed(1)
+    vol = torch.randn(1, 2, 3, 4, 5, dtype=torch.float64, requires_grad=True)
+    u = (torch.rand(6, 3, dtype=torch.float64) * torch.tensor([4.0, 3.0, 2.0], dtype=torch.float64)
+         ).requires_grad_(True)
+    assert torch.autograd.gradcheck(trilinear, (vol, u))
+    assert torch.autograd.gradgradcheck(trilinear, (vol, u))
+
+
+def test_trilinear_rejects_bad_query_shape():
+    with pytest.raises(Exception, match=r"\(N, 3\)"):
+        trilinear(torch.zeros(1, 2, 3, 3, 3), torch.zeros(4, 2))
 
 
 def test_grid_vertices_lie_on_world_lattice():
