@@ -7,7 +7,9 @@ existing features are copied exactly instead of being resampled.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
 
 import torch
 import torch.nn.functional as F
@@ -32,6 +34,20 @@ def lattice_range(bounds: torch.Tensor, voxel: float) -> tuple[list[int], list[i
 
 # Corner offsets (x, y, z) of a lattice cell, in the order the weights below are built.
 _CORNERS = [(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
+_STATE = threading.local()  # per thread: tracking and mapping threads run side by side
+
+
+@contextlib.contextmanager
+def twice_differentiable():
+    """Make :func:`trilinear` lookups inside differentiable twice (the Eikonal term
+    differentiates the SDF's spatial gradient again). Outside, a fused kernel is used whose
+    derivative w.r.t. the query points cannot itself be differentiated."""
+    prev = getattr(_STATE, "second_order", False)
+    _STATE.second_order = True
+    try:
+        yield
+    finally:
+        _STATE.second_order = prev
 
 
 def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -41,10 +57,11 @@ def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     value is returned (callers mask such points).
 
     The same values and derivatives as ``F.grid_sample(..., align_corners=True,
-    padding_mode="border")``, written as a gather of the 8 cell corners: on the CPU the
-    backward of ``grid_sample`` scatters point by point and took ~60 % of a mapping step,
-    while the gather's backward is a row-wise ``index_add`` (about 3x faster end to end).
-    Every op here has a derivative of any order (the Eikonal term needs the second).
+    padding_mode="border")``, written as a weighted sum of the 8 cell corners: on the CPU the
+    backward of ``grid_sample`` scatters point by point and took ~60 % of a mapping step.
+    The sum is ``F.embedding_bag`` with per-corner weights (one fused kernel each way); under
+    :func:`twice_differentiable` it is an explicit gather and product instead, slower but
+    differentiable to any order.
     """
     if u.dim() != 2 or u.shape[-1] != 3:
         raise ShapeError(f"trilinear query must be (N, 3), got {tuple(u.shape)}")
@@ -58,17 +75,20 @@ def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     i0 = i0.long()
     base = (i0[:, 2] * dy + i0[:, 1]) * dx + i0[:, 0]
     offs = torch.tensor([(z * dy + y) * dx + x for x, y, z in _CORNERS], device=u.device)
-    idx = (base[:, None] + offs).reshape(-1)
-    # channel-last copy: each gathered corner is then one contiguous row of C features
+    idx = base[:, None] + offs  # (N, 8)
+    # channel-last copy: each corner is then one contiguous row of C features
     table = volume.reshape(C, -1).t().contiguous()
-    vals = table.index_select(0, idx).view(-1, 8, C)
     fx, fy, fz = f.unbind(-1)
     wx = torch.stack([1 - fx, fx], -1)
     wy = torch.stack([1 - fy, fy], -1)
     wz = torch.stack([1 - fz, fz], -1)
-    w = (wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]).reshape(-1, 8, 1)
-    # an elementwise product and sum: a batched (1 x 8) @ (8 x C) matmul is ~5x slower here
-    return (vals * w.to(vals.dtype)).sum(1)
+    w = (wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]).reshape(-1, 8)
+    w = w.to(table.dtype)
+    if getattr(_STATE, "second_order", False):
+        vals = table.index_select(0, idx.reshape(-1)).view(-1, 8, C)
+        # a product and sum: a batched (1 x 8) @ (8 x C) matmul is ~5x slower here
+        return (vals * w[..., None]).sum(1)
+    return F.embedding_bag(idx, table, mode="sum", per_sample_weights=w)
 
 
 class FeatureGrid(nn.Module):

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 
 from neslam.errors import ShapeError
+from neslam.field.grids import twice_differentiable
 
 
 def _valid_depth(d: torch.Tensor) -> torch.Tensor:
@@ -86,7 +89,8 @@ def color_l1(
 def sdf_gradient(field, x: torch.Tensor, create_graph: bool = True) -> torch.Tensor:
     """``(N, 3)`` spatial gradient of the fine SDF at ``x`` ``(N, 3)``."""
     x = x.detach().requires_grad_(True)
-    with torch.enable_grad():
+    second = twice_differentiable() if create_graph else contextlib.nullcontext()
+    with torch.enable_grad(), second:
         s = field.sdf(x)
         (g,) = torch.autograd.grad(s.sum(), x, create_graph=create_graph)
     return g

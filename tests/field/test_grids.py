@@ -1,9 +1,11 @@
+import contextlib
+
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
-from neslam.field.grids import FeatureGrid, lattice_range, trilinear
+from neslam.field.grids import FeatureGrid, lattice_range, trilinear, twice_differentiable
 
 
 def brute_trilinear(vol: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -39,13 +41,16 @@ def grid_sample_trilinear(vol: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     return out.view(vol.shape[1], -1).t()
 
 
-def test_trilinear_matches_grid_sample_values_and_gradients():
+@pytest.mark.parametrize("second_order", [False, True])
+def test_trilinear_matches_grid_sample_values_and_gradients(second_order):
     torch.manual_seed(0)
     vol = torch.randn(1, 4, 5, 6, 7, dtype=torch.float64, requires_grad=True)
     # inside, and outside on every side (border padding: constant value, zero gradient)
     u = torch.rand(300, 3, dtype=torch.float64) * 9.0 - 1.5
     u.requires_grad_(True)
-    got, ref = trilinear(vol, u), grid_sample_trilinear(vol, u)
+    with twice_differentiable() if second_order else contextlib.nullcontext():
+        got = trilinear(vol, u)
+    ref = grid_sample_trilinear(vol, u)
     torch.testing.assert_close(got, ref, atol=1e-12, rtol=0)
     w = torch.randn_like(got)
     g_got = torch.autograd.grad((got * w).sum(), [vol, u])
@@ -61,7 +66,23 @@ def test_trilinear_gradcheck_first_and_second_order():
     u = (torch.rand(6, 3, dtype=torch.float64) * torch.tensor([4.0, 3.0, 2.0], dtype=torch.float64)
          ).requires_grad_(True)
     assert torch.autograd.gradcheck(trilinear, (vol, u))
-    assert torch.autograd.gradgradcheck(trilinear, (vol, u))
+    with twice_differentiable():
+        assert torch.autograd.gradgradcheck(trilinear, (vol, u))
+
+
+def test_twice_differentiable_is_scoped_to_its_thread_and_block():
+    import threading
+
+    import neslam.field.grids as grids
+
+    seen = []
+    with twice_differentiable():
+        t = threading.Thread(target=lambda: seen.append(getattr(grids._STATE, "second_order",
+                                                                False)))
+        t.start()
+        t.join()
+        inside = grids._STATE.second_order
+    assert inside and seen == [False] and not grids._STATE.second_order
 
 
 def test_trilinear_rejects_bad_query_shape():
