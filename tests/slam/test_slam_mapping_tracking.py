@@ -82,7 +82,7 @@ def test_tracking_recovers_small_perturbation(fitted):
         tracker = Tracker(cfg, lr=1e-3, seed=seed)
         gen = torch.Generator().manual_seed(seed)
 
-        def select(n):
+        def select(n, gen=gen):
             pick = valid[torch.randint(len(valid), (n,), generator=gen)]
             return pick[:, [1, 0]].float()
 
