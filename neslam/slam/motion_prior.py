@@ -16,7 +16,7 @@ import torch
 
 from neslam.data.frame import RGBDFrame
 from neslam.geometry import orthonormalize
-from neslam.slam.tracker import pose_distance
+from neslam.slam.tracker import is_jump
 
 
 class OdometryPrior:
@@ -56,8 +56,7 @@ class OdometryPrior:
             return cv_guess, False
         T = orthonormalize(torch.from_numpy(prev_pose @ np.linalg.inv(rel)))
         T = T.to(cv_guess)
-        dt, dr = pose_distance(cv_guess, T)
-        if dt > self.max_translation or dr > self.max_rotation_deg:
+        if is_jump(cv_guess, T, self.max_translation, self.max_rotation_deg):
             self.failures.append(frame.index)
             return cv_guess, False
         return T, True

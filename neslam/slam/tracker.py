@@ -84,6 +84,13 @@ def pose_distance(T_a: torch.Tensor, T_b: torch.Tensor) -> tuple[float, float]:
     return float(torch.linalg.norm(T_b[:3, 3] - T_a[:3, 3])), math.degrees(float(xi[3:].norm()))
 
 
+def is_jump(T_a: torch.Tensor, T_b: torch.Tensor, max_translation: float,
+            max_rotation_deg: float) -> bool:
+    """Whether ``T_b (4, 4)`` lies beyond the jump limits (m, deg) of ``T_a (4, 4)``."""
+    dt, dr = pose_distance(T_a, T_b)
+    return dt > max_translation or dr > max_rotation_deg
+
+
 @dataclass
 class TrackResult:
     pose: torch.Tensor  # (4, 4)
@@ -239,10 +246,9 @@ class Tracker:
             pose = param()[0].detach().clone()
         if reason == "ok" and math.isfinite(first) and last > c.max_loss_ratio * first:
             reason = "diverged"
-        if reason == "ok":
-            dt, dr = pose_distance(guess, pose)
-            if dt > c.max_translation or dr > c.max_rotation_deg or not torch.isfinite(pose).all():
-                reason = "jump"
+        if reason == "ok" and (is_jump(guess, pose, c.max_translation, c.max_rotation_deg)
+                               or not torch.isfinite(pose).all()):
+            reason = "jump"
         if reason != "ok":
             pose = guess.clone()
         dt_s = time.perf_counter() - t0
