@@ -89,6 +89,7 @@ mapping:
   lr_coarse: 0.05
   lr_color: 0.05
   lr_decoder: 0.005
+  lr_beta: 0.005
   color_weight: 0.3
   eikonal_weight: 0.1
   eikonal_points: 1024

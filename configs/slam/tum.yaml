@@ -6,9 +6,12 @@ render:
 tracking:
   # fr1 hand-held rotations outrun the constant-velocity guess. Random pixels on
   # tum_fr1_rpy_200 (320x240): ATE 37.1 cm / RPE-30 rotation 20.1 deg from that guess;
-  # 5.10 cm / 3.42 deg from RGB-D odometry at this lr (6.73 cm at 5e-4). OpenCV odometry
-  # alone scores 3.78 cm here: the map's correction still adds error on this sequence.
+  # 5.10 cm / 3.42 deg from RGB-D odometry at this lr (6.73 cm at 5e-4), with a learned beta
+  # (below). OpenCV odometry alone scores 3.78 cm here.
   motion_prior: odometry
   lr: 0.00025
 mapping:
   window: 10  # large real scenes: ten active frames (Sec. IV-A)
+  # beta stays at field.beta_init (see MappingConfig.lr_beta). Sequential, seed 0, random
+  # pixels: ATE 6.31 -> 3.21 cm, map depth L1 10.5 -> 6.6 cm; lr_beta 1e-4 scored 3.94 cm.
+  lr_beta: 0.0

@@ -177,6 +177,12 @@ class MappingConfig:
     lr_coarse: float = 0.05
     lr_color: float = 0.05
     lr_decoder: float = 0.005
+    # VolSDF's learnable beta, at its own rate. Adam moves it by about this much per colour-stage
+    # step, i.e. by its whole initial value (0.005): on tum_fr1_rpy_200 it walks to 0.03-0.04
+    # within the first mapping call, and the render then sits 1.5 cm behind the observed depth
+    # (median, 0-2 m), which pulls every tracked pose forward along the view rays. 0 keeps
+    # field.beta_init (the TUM preset); the synthetic room tracks better with the learned one.
+    lr_beta: float = 0.005
     color_weight: float = 0.3  # lambda_c
     eikonal_weight: float = 0.1  # lambda_e
     eikonal_points: int = 1024
@@ -341,7 +347,8 @@ class SLAMConfig:
         _check_range("mapping.current_ratio", m.current_ratio, 0, 1)
         _check_range("mapping.mid_ratio", m.mid_ratio, 0, 1)
         _check_range("mapping.fine_ratio", m.fine_ratio, m.mid_ratio, 1)
-        for name in ("lr_mid", "lr_mid_joint", "lr_fine", "lr_coarse", "lr_color", "lr_decoder"):
+        for name in ("lr_mid", "lr_mid_joint", "lr_fine", "lr_coarse", "lr_color", "lr_decoder",
+                     "lr_beta"):
             _check_range(f"mapping.{name}", getattr(m, name), 0, 10)
         _check_range("mapping.color_weight", m.color_weight, 0, 100)
         _check_range("mapping.eikonal_weight", m.eikonal_weight, 0, 100)

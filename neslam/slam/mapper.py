@@ -161,14 +161,15 @@ class Mapper:
         f, m = self.field, self.cfg.mapping
         # grid_parameters("fine") is mid + fine; the stages need them as separate lr groups
         groups = {lvl: [f.grids[lvl].feat] for lvl in ("coarse", "mid", "fine", "color")}
-        groups["decoder"] = f.color_decoder_parameters() + [f.beta]
+        groups["decoder"] = f.color_decoder_parameters()
+        groups["beta"] = [f.beta]
         opt = torch.optim.Adam([{"params": v, "lr": 0.0, "name": k} for k, v in groups.items()],
                                betas=(0.9, 0.999))
         lrs = {
             "mid": {"mid": m.lr_mid},
             "fine": {"mid": m.lr_mid_joint, "fine": m.lr_fine},
             "color": {"coarse": m.lr_coarse, "mid": m.lr_mid_joint, "fine": m.lr_fine,
-                      "color": m.lr_color, "decoder": m.lr_decoder},
+                      "color": m.lr_color, "decoder": m.lr_decoder, "beta": m.lr_beta},
         }
         return opt, lrs
 

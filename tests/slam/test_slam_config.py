@@ -62,6 +62,7 @@ def test_parse_override():
     ("prior.kind=oracle", "prior.kind"),
     ("render.near=.nan", "render.near"),
     ("mapping.fine_ratio=0.1", "mapping.fine_ratio"),
+    ("mapping.lr_beta=-1", "mapping.lr_beta"),
 ])
 def test_bad_values_name_the_field(item, field):
     with pytest.raises(ConfigError) as e:

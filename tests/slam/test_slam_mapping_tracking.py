@@ -248,3 +248,20 @@ def test_average_iters_above_iters_is_refused():
     cfg.tracking.average_iters = cfg.tracking.iters + 1
     with pytest.raises(ConfigError, match="tracking.average_iters"):
         cfg.validate()
+
+
+@pytest.mark.parametrize("lr_beta", [0.0, 0.005])
+def test_lr_beta_alone_decides_whether_beta_moves(fitted, lr_beta):
+    import copy
+
+    cfg = copy.deepcopy(fitted["cfg"])
+    cfg.mapping.lr_beta = lr_beta
+    field = copy.deepcopy(fitted["field"])
+    before = float(field.beta.detach())
+    dec_before = [p.detach().clone() for p in field.color_decoder_parameters()]
+    Mapper(field, cfg, 0).optimize([fitted["kf"]], 6)  # 3 colour-stage steps
+    moved = abs(float(field.beta.detach()) - before)
+    assert (moved > 1e-5) if lr_beta > 0 else (moved == 0.0)
+    # the colour decoder keeps its own rate either way
+    assert any(not torch.equal(a, p) for a, p in zip(dec_before,
+                                                     field.color_decoder_parameters()))
