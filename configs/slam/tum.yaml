@@ -12,6 +12,7 @@ tracking:
   lr: 0.00025
 mapping:
   window: 10  # large real scenes: ten active frames (Sec. IV-A)
-  # beta stays at field.beta_init (see MappingConfig.lr_beta). Sequential, seed 0, random
-  # pixels: ATE 6.31 -> 3.21 cm, map depth L1 10.5 -> 6.6 cm; lr_beta 1e-4 scored 3.94 cm.
+  # beta stays at field.beta_init (see MappingConfig.lr_beta). Sequential, random pixels:
+  # ATE 6.31 -> 3.21 / 2.72 cm (seeds 0 / 1), map depth L1 10.5 -> 6.6 / 8.7 cm; lr_beta 1e-4
+  # scored 3.94 cm.
   lr_beta: 0.0
