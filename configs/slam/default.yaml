@@ -50,6 +50,8 @@ tracking:
   keypoint_threshold: 0.005
   keypoint_nms: 3
   patch_loss: true
+  keypoint_max_depth_step: 0.0
+  keypoint_grid: 0
   patch_size: 3
   depth_weight: 0.35
   icp_weight: 0.2
@@ -57,6 +59,7 @@ tracking:
   icp_radius: 24.0
   icp_max_px: 24.0
   icp_trim: 0.5
+  icp_keyframes: 0
   icp_min_similarity: 0.3
   init_from_keypoints: true
   init_method: rigid
@@ -72,6 +75,7 @@ refine:
   rot_deg: 5.0
   trans_m: 0.05
   scale: 0.5
+  render_passes: 2
   train: detector
 mapping:
   every: 5

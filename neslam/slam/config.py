@@ -112,6 +112,10 @@ class TrackingConfig:
     keypoint_threshold: float = 0.005
     keypoint_nms: int = 3
     patch_loss: bool = True  # 3x3 patch per keypoint; False = its centre pixel only
+    # tracking keypoints whose patch spans a depth step above this (metres) are skipped; 0 = off
+    keypoint_max_depth_step: float = 0.0
+    # best keypoint of each cell of a grid x grid split of the image first; 0 = by score only
+    keypoint_grid: int = 0
     patch_size: int = 3
     depth_weight: float = 0.35  # lambda_pD of the plain patch depth L1 (keypoint mode)
     icp_weight: float = 0.2  # lambda_2 of L_ICP; 0 = off (the "w/o ICP loss" ablation)
@@ -122,9 +126,13 @@ class TrackingConfig:
     icp_radius: float = 24.0
     icp_max_px: float = 24.0
     icp_trim: float = 0.5  # fraction of ICP pairs kept (smallest errors); 1 = all
+    # keyframes (besides the previous frame) whose keypoints also enter L_ICP, one term each:
+    # those that see most of the current view. 0 = the previous frame only (the paper's term)
+    icp_keyframes: int = 0
     # keypoint mode: start from the ICP term's closed-form minimiser (RANSAC rigid fit of the
     # matched keypoints' 3-D points) instead of the constant-velocity guess when at least
-    # init_min_inliers pairs agree within init_threshold metres
+    # init_min_inliers pairs agree within init_threshold metres. Not where the odometry motion
+    # prior succeeded: its guess is the better start
     init_from_keypoints: bool = True
     # "rigid": 3-D -> 3-D RANSAC + Umeyama; "pnp": 3-D -> 2-D (OpenCV RANSAC PnP). Measured
     # from GT previous poses on tum_fr1_rpy_200 (40 pairs): rigid 0.61 cm / 0.45 deg mean
@@ -152,6 +160,9 @@ class RefineConfig:
     # virtual views are rendered at this fraction of the frame size and upsampled: a full
     # 320x240 render costs seconds on a CPU
     scale: float = 0.5
+    # render passes of a virtual view (render_image's prior_passes: the views have no depth
+    # prior). 3 -> 2 on a tum_fr1_rpy_200 map: 28 % less time, median depth change 0.03 cm
+    render_passes: int = 2
     train: str = "detector"  # "detector": head only; "all": encoder too (drifts descriptors)
 
 
@@ -322,6 +333,9 @@ class SLAMConfig:
         _check_range("tracking.icp_max_px", t.icp_max_px, 0, 10_000, lo_open=True)
         _check_range("tracking.icp_radius", t.icp_radius, 0, 10_000)
         _check_range("tracking.icp_trim", t.icp_trim, 0, 1, lo_open=True)
+        _check_range("tracking.icp_keyframes", t.icp_keyframes, 0, 1000)
+        _check_range("tracking.keypoint_max_depth_step", t.keypoint_max_depth_step, 0, 100)
+        _check_range("tracking.keypoint_grid", t.keypoint_grid, 0, 1000)
         _check_range("tracking.init_min_inliers", t.init_min_inliers, 3, 100_000)
         _check_choice("tracking.init_method", t.init_method, ("pnp", "rigid"))
         _check_range("tracking.init_px", t.init_px, 0, 1000, lo_open=True)
@@ -336,6 +350,7 @@ class SLAMConfig:
         _check_range("refine.rot_deg", f.rot_deg, 0, 90)
         _check_range("refine.trans_m", f.trans_m, 0, 10)
         _check_range("refine.scale", f.scale, 0, 1, lo_open=True)
+        _check_range("refine.render_passes", f.render_passes, 1, 10)
         _check_choice("refine.train", f.train, ("detector", "all"))
         m = self.mapping
         _check_range("mapping.every", m.every, 1, 10_000)

@@ -5,6 +5,11 @@ frame it detects keypoints once (the tracking pixels and the ICP correspondences
 from that one detection), remembers the tracked frame's keypoints for the next frame's ICP
 term, and on every ``refine.every``-th keyframe refines the detector with
 :class:`~neslam.nets.KeypointRefiner` on views rendered from the neural map.
+
+It also remembers every keyframe's keypoints: with ``tracking.icp_keyframes`` > 0 the ICP term
+moves those of the keyframes that see most of the current view into it too. A previous-frame
+term only ties a pose to the last (tracked, so drifted) pose, like odometry; a keyframe seen
+many frames ago ties it to an older pose and the drift between the two cancels.
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ import torch
 
 from neslam.slam.tracker import KeypointTerm
 
+KEYFRAME_MEMORY = 100  # keyframes whose keypoints are kept as ICP references (oldest dropped)
+
 
 @dataclass
 class Detections:
@@ -27,6 +34,45 @@ class Detections:
     desc: torch.Tensor
     depth: torch.Tensor
     track_uv: torch.Tensor
+
+
+def select_tracking_keypoints(uv: torch.Tensor, depth: torch.Tensor, n: int, patch: int,
+                              max_depth_step: float = 0.0, grid: int = 0) -> torch.Tensor:
+    """Indices (at most ``n``) of the tracking keypoints among detections ``uv (M, 2)``,
+    sorted best first, on prior depth ``(H, W)``.
+
+    A keypoint qualifies when its centre has depth and, with ``max_depth_step`` > 0, every
+    pixel of its ``patch x patch`` patch has depth within that many metres of the centre's: a
+    patch across a depth edge mixes two surfaces, and there both the sensor and the render are
+    least reliable. With ``grid`` > 0 the image is cut into ``grid x grid`` cells and the best
+    qualifying keypoint of each cell comes first (spread over the view, as ORB-SLAM buckets
+    its features), then the rest by score.
+    """
+    from neslam.nets.keypoint_matching import sample_depth_nearest
+    from neslam.slam.tracker import patch_offsets
+
+    if uv.shape[0] == 0:
+        return torch.zeros(0, dtype=torch.long, device=uv.device)
+    d = sample_depth_nearest(depth, uv)
+    ok = d > 0
+    if max_depth_step > 0:
+        off = patch_offsets(patch, uv.device).to(uv.dtype)
+        dp = sample_depth_nearest(depth, (uv.round()[:, None] + off[None]).reshape(-1, 2))
+        dp = dp.reshape(uv.shape[0], -1)
+        ok &= ((dp > 0) & ((dp - d[:, None]).abs() <= max_depth_step)).all(1)
+    idx = torch.nonzero(ok).flatten()
+    if grid > 0:
+        H, W = depth.shape
+        cell = ((uv[idx, 1] * grid / H).long().clamp(0, grid - 1) * grid
+                + (uv[idx, 0] * grid / W).long().clamp(0, grid - 1))
+        first = torch.zeros_like(idx, dtype=torch.bool)
+        seen: set[int] = set()
+        for i, c in enumerate(cell.tolist()):  # idx is in score order
+            if c not in seen:
+                seen.add(c)
+                first[i] = True
+        idx = torch.cat([idx[first], idx[~first]])
+    return idx[:n]
 
 
 def pnp_ransac(points: np.ndarray, uv: np.ndarray, K: np.ndarray, px: float, min_inliers: int):
@@ -67,6 +113,9 @@ class KeypointFrontend:
                                            trans_m=r.trans_m, steps=r.steps, lr=r.lr,
                                            seed=cfg.seed, train=r.train)
         self.prev: KeypointTerm | None = None
+        self.prev_index: int | None = None
+        self.keyframe_terms: list[tuple[int, KeypointTerm]] = []  # (frame index, keypoints)
+        self.reference_counts: list[int] = []  # keyframe ICP terms per tracked frame
         self.fallbacks: list[int] = []  # frames tracked on random pixels (too few keypoints)
         self.refinements: list[dict] = []
         self.init_failures: list[int] = []  # frames whose keypoint fit failed (motion model)
@@ -85,9 +134,11 @@ class KeypointFrontend:
         dev = depth.device
         uv, desc = det["uv"].to(dev), det["desc"].to(dev)
         d = sample_depth_nearest(depth, uv)
+        # detections come sorted by score: the best qualifying n are the tracking pixels
+        keep = select_tracking_keypoints(uv, depth, c.n_keypoints, c.patch_size,
+                                         c.keypoint_max_depth_step, c.keypoint_grid)
         self.detect_seconds += time.perf_counter() - t0
-        # detections come sorted by score: the first n with depth are the tracking pixels
-        return Detections(uv, desc, d, uv[d > 0][: c.n_keypoints])
+        return Detections(uv, desc, d, uv[keep])
 
     def target_parts(self, det: Detections, index: int):
         """``(keypoints or None, icp term or None)`` for a :class:`TrackTarget`."""
@@ -143,12 +194,49 @@ class KeypointFrontend:
         pose = p.prev_pose.double().cpu() @ pose_inverse(T)
         return pose.to(guess), int(inl.sum())
 
-    def remember(self, det: Detections, pose: torch.Tensor) -> None:
-        """Keep a tracked frame's keypoints (those with depth) for the next ICP term."""
+    @staticmethod
+    def _term(det: Detections, pose: torch.Tensor) -> KeypointTerm:
         ok = det.depth > 0
-        self.prev = KeypointTerm(det.uv[ok], det.depth[ok], det.desc[ok],
-                                 pose.detach().float().to(det.uv.device), det.uv[:0],
-                                 det.desc[:0])
+        return KeypointTerm(det.uv[ok], det.depth[ok], det.desc[ok],
+                            pose.detach().float().to(det.uv.device), det.uv[:0], det.desc[:0])
+
+    def remember(self, det: Detections, pose: torch.Tensor, index: int | None = None) -> None:
+        """Keep a tracked frame's keypoints (those with depth) for the next ICP term."""
+        self.prev = self._term(det, pose)
+        self.prev_index = index
+
+    def remember_keyframe(self, det: Detections, pose: torch.Tensor, index: int) -> None:
+        """Keep a keyframe's keypoints (those with depth) as a later ICP reference."""
+        self.keyframe_terms.append((index, self._term(det, pose)))
+        del self.keyframe_terms[:-KEYFRAME_MEMORY]
+
+    def reference_terms(self, det: Detections, guess: torch.Tensor, K: torch.Tensor,
+                        width: int, height: int) -> list[KeypointTerm]:
+        """ICP terms of the ``tracking.icp_keyframes`` remembered keyframes that see most of
+        the current view: most of their keypoints land inside it at ``guess (4, 4)``; at
+        least ``tracking.min_keypoints`` must (the previous frame is not one of them: it has
+        its own term)."""
+        from neslam.geometry import pose_inverse
+        from neslam.nets.keypoint_matching import project_keypoints
+
+        c = self.cfg.tracking
+        if c.icp_keyframes <= 0 or c.icp_weight <= 0 or det.uv.shape[0] == 0:
+            return []
+        T_cw = pose_inverse(guess.float())
+        scored = []
+        for index, k in self.keyframe_terms:
+            if index == self.prev_index or k.prev_uv.shape[0] == 0:
+                continue
+            proj, ok = project_keypoints(k.prev_uv, k.prev_depth, T_cw @ k.prev_pose, K)
+            ok &= (proj[:, 0] >= 0) & (proj[:, 0] < width) & (proj[:, 1] >= 0) \
+                & (proj[:, 1] < height)
+            scored.append((int(ok.sum()), index, k))
+        scored.sort(key=lambda s: (s[0], s[1]), reverse=True)  # ties: the newer keyframe
+        refs = [KeypointTerm(k.prev_uv, k.prev_depth, k.prev_desc, k.prev_pose, det.uv,
+                             det.desc)
+                for n, _, k in scored[: c.icp_keyframes] if n >= max(c.min_keypoints, 1)]
+        self.reference_counts.append(len(refs))
+        return refs
 
     def maybe_refine(self, kf, field) -> dict | None:
         """Refine the detector on keyframe ``kf`` if it is its turn; returns the losses."""
@@ -163,7 +251,8 @@ class KeypointFrontend:
         o, r = self.cfg.output, self.cfg.render
         render = field_render_fn(field, r.near, r.far, scale=self.cfg.refine.scale,
                                  chunk=o.render_chunk, n_strat=o.render_strat,
-                                 n_surface=o.render_surface)
+                                 n_surface=o.render_surface,
+                                 prior_passes=self.cfg.refine.render_passes)
         stats = self.refiner.refine(kf.color, kf.depth, kf.pose.double().cpu(), kf.intrinsics,
                                     render)
         stats["frame"] = kf.index
@@ -177,6 +266,8 @@ class KeypointFrontend:
         out = {"fallback_frames": list(self.fallbacks), "refinements": len(ref),
                "detect_s": self.detect_seconds, "refine_s": self.refine_seconds,
                "init_failed_frames": list(self.init_failures)}
+        if self.reference_counts:
+            out["icp_keyframe_terms_mean"] = float(np.mean(self.reference_counts))
         if ref:
             out["refine_loss_first"] = [ref[0]["loss_before"], ref[0]["loss_after"]]
             out["refine_loss_last"] = [ref[-1]["loss_before"], ref[-1]["loss_after"]]

@@ -154,12 +154,15 @@ class NeSLAM:
             self.state.mapped += 1
 
     def _track(self, frame: RGBDFrame, kf: Keyframe, guess: torch.Tensor,
-               det=None) -> torch.Tensor:
+               det=None, odometry_ok: bool = False) -> torch.Tensor:
         fld = self._track_field if self.cfg.mode == "parallel" else self.field
         guess = guess.to(self.device)  # the trajectory is kept on the CPU
         kps = icp = None
+        refs: list = []
         if det is not None:
-            if self.cfg.tracking.init_from_keypoints:
+            # a dense-odometry guess beats the keypoint fit where it succeeded (per frame on
+            # GT-pose maps of tum_fr1_rpy_200: 0.32 cm / 0.39 deg from GT against 0.48 / 0.45)
+            if self.cfg.tracking.init_from_keypoints and not odometry_ok:
                 K = frame.intrinsics.matrix_tensor(self.device)
                 init, n_inl = self.keypoints.initial_guess(det, guess, K)
                 if init is not None:
@@ -172,8 +175,10 @@ class NeSLAM:
             if kps is None:
                 self._note(f"frame {frame.index}: {det.track_uv.shape[0]} keypoints with depth "
                            f"(< {self.cfg.tracking.min_keypoints}); random pixels used")
+            refs = self.keypoints.reference_terms(det, guess, frame.intrinsics.matrix_tensor(
+                self.device), frame.width, frame.height)
         target = TrackTarget(kf.color, kf.depth, kf.std,
-                             frame.intrinsics.matrix_tensor(self.device), kps, icp)
+                             frame.intrinsics.matrix_tensor(self.device), kps, icp, tuple(refs))
         res = self.tracker.track(fld, target, guess.float(),
                                  lambda n: self.pixel_selector(frame, n))
         if not res.ok:
@@ -241,6 +246,7 @@ class NeSLAM:
                 elif st.poses and not cfg.mapping_only:
                     guess = constant_velocity(st.poses[-1], st.poses[-2] if len(st.poses) > 1
                                               else None)
+                    ok = False
                     if self.odometry is not None:
                         guess, ok = self.odometry.guess(frame, guess)
                         if not ok:  # the previous frame is always remembered here
@@ -249,10 +255,10 @@ class NeSLAM:
                     if st.mapped == 0:
                         pose = guess  # nothing mapped yet: nothing to track against
                     else:
-                        pose = self._track(frame, kf, guess, det)
+                        pose = self._track(frame, kf, guess, det, ok)
                     kf.pose = pose.to(self.device).float()
                 if det is not None:
-                    self.keypoints.remember(det, kf.pose)
+                    self.keypoints.remember(det, kf.pose, frame.index)
                 if self.odometry is not None:
                     self.odometry.remember(frame, pose)
                 st.stamps.append(float(frame.timestamp))
@@ -264,6 +270,7 @@ class NeSLAM:
                     # in the tracking thread: the nets updated here are the ones it uses
                     fld = self._track_field if cfg.mode == "parallel" else self.field
                     if self.keypoints is not None:
+                        self.keypoints.remember_keyframe(det, kf.pose, frame.index)
                         self.keypoints.maybe_refine(kf, fld)
                     if getattr(self.depth_prior, "online", False):
                         self._update_prior(frame, kf, fld)

@@ -110,9 +110,11 @@ class TrackTarget:
     depth: torch.Tensor
     std: torch.Tensor
     K: torch.Tensor  # (3, 3)
-    # keypoint mode: fixed tracking pixels (N, 2) (patch centres) and the ICP inputs
+    # keypoint mode: fixed tracking pixels (N, 2) (patch centres) and the ICP inputs: the
+    # previous frame's term, then one per keyframe of reference (tracking.icp_keyframes)
     keypoints: torch.Tensor | None = None
     icp: KeypointTerm | None = None
+    icp_refs: tuple = ()
 
 
 def gather(img: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
@@ -175,15 +177,19 @@ class Tracker:
             )
             if target.keypoints is not None and t_cfg.depth_weight > 0:
                 loss = loss + t_cfg.depth_weight * (out["depth"][keep] - D[keep]).abs().mean()
-        if target.icp is not None and t_cfg.icp_weight > 0:
-            loss = loss + t_cfg.icp_weight * self.icp_loss(target, T_wc)
+        if t_cfg.icp_weight > 0:
+            terms = ([target.icp] if target.icp is not None else []) + list(target.icp_refs)
+            for k in terms:
+                loss = loss + t_cfg.icp_weight * self.icp_loss(target, T_wc, k)
         return loss
 
-    def icp_loss(self, target: TrackTarget, T_wc: torch.Tensor) -> torch.Tensor:
-        """L_ICP (pixels) of the previous keypoints moved by ``T_wc`` into this frame."""
+    def icp_loss(self, target: TrackTarget, T_wc: torch.Tensor,
+                 term: KeypointTerm | None = None) -> torch.Tensor:
+        """L_ICP (pixels) of a reference's keypoints (default: the previous frame's) moved
+        by ``T_wc`` into this frame."""
         from neslam.nets.keypoint_matching import keypoint_icp_loss
 
-        c, k = self.cfg.tracking, target.icp
+        c, k = self.cfg.tracking, (term if term is not None else target.icp)
         T_cur_prev = pose_inverse(T_wc) @ k.prev_pose.to(T_wc)
         return keypoint_icp_loss(k.prev_uv, k.prev_depth, k.cur_uv, T_cur_prev, target.K,
                                  max_px=c.icp_max_px, desc_prev=k.prev_desc,

@@ -134,7 +134,11 @@ def test_icp_descriptor_check_drops_disagreeing_pairs():
                                        ("tracking.patch_size", 4),
                                        ("tracking.lr_decay", 0.0),
                                        ("refine.scale", 1.5),
-                                       ("tracking.min_keypoints", 1000)])
+                                       ("tracking.min_keypoints", 1000),
+                                       ("tracking.icp_keyframes", -1),
+                                       ("tracking.keypoint_max_depth_step", -0.1),
+                                       ("tracking.keypoint_grid", -2),
+                                       ("refine.render_passes", 0)])
 def test_bad_keypoint_config_names_the_field(key, value):
     with pytest.raises(ConfigError, match=key):
         load_config(None, [f"{key}={value}"])
@@ -265,3 +269,126 @@ def test_match_projections_skips_current_keypoints_marked_invalid():
     assert bool(ok[0])
     _, ok = match_projections(proj, cur, dp, -dc, radius=10, min_similarity=-0.5)
     assert not bool(ok[0])
+
+
+def _det(uv, depth, desc):
+    from neslam.slam.keypoint_tracking import Detections
+
+    return Detections(uv, desc, depth, uv)
+
+
+def test_keyframe_references_pick_the_keyframes_that_see_the_view():
+    uv, depth, T_true, cur_uv = scene()
+    desc = torch.nn.functional.normalize(torch.randn(len(uv), 16, generator=torch.Generator()
+                                                     .manual_seed(5)), dim=1)
+    cfg = load_config(None, ["tracking.icp_keyframes=2", "tracking.min_keypoints=5",
+                             "refine.enabled=false"])
+    fe = KeypointFrontend(cfg)
+    # keyframe 0 saw the scene from the identity pose, keyframe 5 looked the other way,
+    # keyframe 10 is the previous frame (it has its own term)
+    away = perturb_pose(torch.eye(4), [0, 0, 0, 0, math.pi, 0])
+    kf0 = _det(uv, depth, desc)
+    fe.remember_keyframe(kf0, torch.eye(4), 0)
+    fe.remember_keyframe(kf0, away, 5)
+    fe.remember_keyframe(kf0, torch.eye(4), 10)
+    fe.remember(kf0, torch.eye(4), 10)
+    cur = _det(cur_uv, depth, desc)
+    refs = fe.reference_terms(cur, T_true, K, 80, 60)
+    assert len(refs) == 1 and fe.reference_counts == [1]
+    assert torch.equal(refs[0].prev_pose, torch.eye(4)) and refs[0].cur_uv is cur.uv
+    assert fe.reference_terms(cur, T_true, K, 80, 60) and fe.summary()[
+        "icp_keyframe_terms_mean"] == 1.0
+    off = KeypointFrontend(load_config(None, ["refine.enabled=false"]))
+    off.remember_keyframe(kf0, torch.eye(4), 0)
+    assert off.reference_terms(cur, T_true, K, 80, 60) == []  # icp_keyframes = 0: none
+
+
+def test_keyframe_reference_term_corrects_a_drifted_previous_pose():
+    # the previous frame's pose has drifted (its term's minimum is off the truth); an
+    # undrifted keyframe's term added beside it pulls the joint minimum back toward the truth
+    from neslam.geometry import PoseParameter
+
+    uv, depth, T_true, cur_uv = scene()
+    tracker = Tracker(load_config(None, ["tracking.icp_max_px=50", "tracking.icp_trim=1"]),
+                      lr=1e-2)
+    drift = perturb_pose(torch.eye(4), [0.02, 0, 0, 0, 0.01, 0])
+    tgt = icp_target(uv, depth, cur_uv)
+    tgt.icp.prev_pose = drift
+    ref = KeypointTerm(uv, depth, tgt.icp.prev_desc, torch.eye(4), cur_uv, tgt.icp.cur_desc)
+
+    def solve(refs):
+        p = PoseParameter(T_true.clone())
+        opt = torch.optim.Adam([p.delta], lr=1e-3)
+        for _ in range(200):
+            opt.zero_grad()
+            T = p()[0]
+            loss = tracker.icp_loss(tgt, T) + sum(tracker.icp_loss(tgt, T, r) for r in refs)
+            loss.backward()
+            opt.step()
+        return float(torch.linalg.norm(p()[0][:3, 3].detach() - T_true[:3, 3]))
+
+    alone, joint = solve([]), solve([ref])
+    assert alone > 0.01  # the drifted term alone follows the drift (2 cm)
+    assert joint < 0.6 * alone
+    assert float(tracker.icp_loss(tgt, T_true, ref)) < 1e-3  # the reference is exact
+
+
+def test_run_with_keyframe_references_uses_them(tiny_room, fast_cfg, tmp_path):
+    ds = open_dataset(tiny_room, max_frames=5)
+    cfg = fast_cfg("tracking.selector=keypoints", "tracking.n_keypoints=16",
+                   "tracking.min_keypoints=4", "tracking.icp_keyframes=2",
+                   "mapping.keyframe_every=1", "refine.enabled=false", "output.mesh=false",
+                   "output.n_renders=0")
+    metrics = NeSLAM(cfg).run(ds, tmp_path / "run")
+    kp = metrics["tracking"]["keypoints"]
+    assert kp["icp_keyframe_terms_mean"] > 0
+    _, poses = read_tum_trajectory(tmp_path / "run" / "trajectory.txt")
+    assert len(poses) == len(ds) and np.isfinite(poses).all()
+
+
+def test_tracking_keypoints_skip_depth_edges_and_spread_over_the_grid():
+    from neslam.slam.keypoint_tracking import select_tracking_keypoints
+
+    depth = torch.ones(60, 80)
+    depth[:, 40:] = 2.0  # a depth step at column 40
+    depth[50:, :10] = 0.0  # a hole
+    # score order: two on the edge, one beside the hole, then two in the left half, one right
+    uv = torch.tensor([[40.0, 20.0], [39.0, 30.0], [5.0, 49.0], [10.0, 10.0], [20.0, 12.0],
+                       [60.0, 40.0]])
+    assert select_tracking_keypoints(uv, depth, 10, 3).tolist() == [0, 1, 2, 3, 4, 5]
+    assert select_tracking_keypoints(uv, depth, 10, 3, max_depth_step=0.05).tolist() \
+        == [3, 4, 5]
+    assert select_tracking_keypoints(uv, depth, 2, 3, max_depth_step=0.05).tolist() == [3, 4]
+    # a 2 x 2 grid: the best of each occupied cell first (3 top-left, 5 bottom-right), then 4
+    assert select_tracking_keypoints(uv, depth, 2, 3, 0.05, grid=2).tolist() == [3, 5]
+    assert select_tracking_keypoints(uv, depth, 3, 3, 0.05, grid=2).tolist() == [3, 5, 4]
+    # the brute-force check of the patch rule on random detections
+    g = torch.Generator().manual_seed(0)
+    d = 1 + (torch.rand(60, 80, generator=g) > 0.9).float() * torch.rand(60, 80, generator=g)
+    pts = torch.rand(40, 2, generator=g) * torch.tensor([76.0, 56.0]) + 2
+    got = set(select_tracking_keypoints(pts, d, 40, 3, max_depth_step=0.1).tolist())
+    want = {i for i, (u, v) in enumerate(pts.round().long().tolist())
+            if (d[v - 1:v + 2, u - 1:u + 2] - d[v, u]).abs().max() <= 0.1}
+    assert got == want
+
+
+@pytest.mark.parametrize("prior, want_calls", [("velocity", True), ("odometry", False)])
+def test_keypoint_fit_starts_tracking_only_without_an_odometry_guess(tiny_room, fast_cfg,
+                                                                     tmp_path, monkeypatch,
+                                                                     prior, want_calls):
+    calls = []
+    real = KeypointFrontend.initial_guess
+
+    def spy(self, *a, **kw):
+        calls.append(1)
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(KeypointFrontend, "initial_guess", spy)
+    ds = open_dataset(tiny_room, max_frames=4)
+    cfg = fast_cfg("tracking.selector=keypoints", "tracking.n_keypoints=16",
+                   "tracking.min_keypoints=4", f"tracking.motion_prior={prior}",
+                   "refine.enabled=false", "output.mesh=false", "output.n_renders=0")
+    metrics = NeSLAM(cfg).run(ds, tmp_path / "run")
+    assert bool(calls) == want_calls
+    if prior == "odometry":
+        assert not metrics["tracking"]["odometry_failed_frames"]
