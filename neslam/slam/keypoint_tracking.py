@@ -15,7 +15,7 @@ many frames ago ties it to an older pose and the drift between the two cancels.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -149,9 +149,7 @@ class KeypointFrontend:
             kps = None
         icp = None
         if self.prev is not None and c.icp_weight > 0 and det.uv.shape[0] > 0:
-            p = self.prev
-            icp = KeypointTerm(p.prev_uv, p.prev_depth, p.prev_desc, p.prev_pose,
-                               det.uv, det.desc)
+            icp = replace(self.prev, cur_uv=det.uv, cur_desc=det.desc)
         return kps, icp
 
     def initial_guess(self, det: Detections, guess: torch.Tensor, K: torch.Tensor):
@@ -217,6 +215,7 @@ class KeypointFrontend:
         least ``tracking.min_keypoints`` must (the previous frame is not one of them: it has
         its own term)."""
         from neslam.geometry import pose_inverse
+        from neslam.nets.homographies import inside_image
         from neslam.nets.keypoint_matching import project_keypoints
 
         c = self.cfg.tracking
@@ -228,12 +227,9 @@ class KeypointFrontend:
             if index == self.prev_index or k.prev_uv.shape[0] == 0:
                 continue
             proj, ok = project_keypoints(k.prev_uv, k.prev_depth, T_cw @ k.prev_pose, K)
-            ok &= (proj[:, 0] >= 0) & (proj[:, 0] < width) & (proj[:, 1] >= 0) \
-                & (proj[:, 1] < height)
-            scored.append((int(ok.sum()), index, k))
+            scored.append((int((ok & inside_image(proj, height, width)).sum()), index, k))
         scored.sort(key=lambda s: (s[0], s[1]), reverse=True)  # ties: the newer keyframe
-        refs = [KeypointTerm(k.prev_uv, k.prev_depth, k.prev_desc, k.prev_pose, det.uv,
-                             det.desc)
+        refs = [replace(k, cur_uv=det.uv, cur_desc=det.desc)
                 for n, _, k in scored[: c.icp_keyframes] if n >= max(c.min_keypoints, 1)]
         self.reference_counts.append(len(refs))
         return refs

@@ -157,13 +157,13 @@ class NeSLAM:
                det=None, odometry_ok: bool = False) -> torch.Tensor:
         fld = self._track_field if self.cfg.mode == "parallel" else self.field
         guess = guess.to(self.device)  # the trajectory is kept on the CPU
+        K = frame.intrinsics.matrix_tensor(self.device)
         kps = icp = None
         refs: list = []
         if det is not None:
             # a dense-odometry guess beats the keypoint fit where it succeeded (per frame on
             # GT-pose maps of tum_fr1_rpy_200: 0.32 cm / 0.39 deg from GT against 0.48 / 0.45)
             if self.cfg.tracking.init_from_keypoints and not odometry_ok:
-                K = frame.intrinsics.matrix_tensor(self.device)
                 init, n_inl = self.keypoints.initial_guess(det, guess, K)
                 if init is not None:
                     guess = init
@@ -175,10 +175,8 @@ class NeSLAM:
             if kps is None:
                 self._note(f"frame {frame.index}: {det.track_uv.shape[0]} keypoints with depth "
                            f"(< {self.cfg.tracking.min_keypoints}); random pixels used")
-            refs = self.keypoints.reference_terms(det, guess, frame.intrinsics.matrix_tensor(
-                self.device), frame.width, frame.height)
-        target = TrackTarget(kf.color, kf.depth, kf.std,
-                             frame.intrinsics.matrix_tensor(self.device), kps, icp, tuple(refs))
+            refs = self.keypoints.reference_terms(det, guess, K, frame.width, frame.height)
+        target = TrackTarget(kf.color, kf.depth, kf.std, K, kps, icp, tuple(refs))
         res = self.tracker.track(fld, target, guess.float(),
                                  lambda n: self.pixel_selector(frame, n))
         if not res.ok:
