@@ -174,7 +174,8 @@ def main(argv=None) -> int:
     for name, sets in variants:
         cfg = load_config(path, base + sets)
         cfg.validate()
-        odometry = OdometryPrior(cfg.tracking.max_translation, cfg.tracking.max_rotation_deg)
+        odometry = OdometryPrior(cfg.tracking.max_translation, cfg.tracking.max_rotation_deg,
+                                 cfg.tracking.odometry_points)
         for start in args.starts:
             rows = []
             for _, field, j in tqdm(jobs, desc=f"{name} / {start}", leave=False):

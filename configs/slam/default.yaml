@@ -43,9 +43,10 @@ tracking:
   lr_decay: 1.0
   lr_trans_ratio: 1.0
   motion_prior: velocity
+  odometry_points: 1.0
   average_iters: 0
   selector: random
-  n_keypoints: 48
+  n_keypoints: 32
   min_keypoints: 12
   keypoint_threshold: 0.005
   keypoint_nms: 3
@@ -56,10 +57,10 @@ tracking:
   depth_weight: 0.35
   icp_weight: 0.2
   icp_keypoints: 150
-  icp_radius: 24.0
+  icp_radius: 8.0
   icp_max_px: 24.0
   icp_trim: 0.5
-  icp_keyframes: 0
+  icp_keyframes: 3
   icp_min_similarity: 0.3
   init_from_keypoints: true
   init_method: rigid
@@ -68,7 +69,7 @@ tracking:
   init_px: 3.0
 refine:
   enabled: true
-  every: 3
+  every: 6
   views: 1
   steps: 3
   lr: 0.0003
@@ -76,6 +77,7 @@ refine:
   trans_m: 0.05
   scale: 0.5
   render_passes: 2
+  warped_prior: true
   train: detector
 mapping:
   every: 5

@@ -25,7 +25,7 @@ from neslam.baselines.common import (
 )
 from neslam.data.frame import RGBDFrame
 from neslam.errors import ConfigError
-from neslam.geometry import backproject_depth, project, transform_points
+from neslam.geometry import splat_depth
 
 ODOMETRY_TYPES = {
     "rgbd": cv2.OdometryType_RGB_DEPTH,
@@ -47,6 +47,11 @@ class DenseOdometryConfig:
     min_depth: float = 0.1
     max_depth: float = 4.0
     reinit_after: int = 3  # consecutive failures before the reference is replaced
+    # share of the valid pixels OpenCV uses (its default 0.07). On the synthetic room (rgbd,
+    # 320x240, frame to frame) 1.0 cuts the translation error 0.34 -> 0.07 cm and removes a
+    # 26 % overestimate of the translation; on tum_fr1_rpy_200 it changes little
+    # (0.36 -> 0.34 cm, 0.33 -> 0.37 deg)
+    max_points_part: float = 0.07
 
     def validate(self) -> None:
         if self.type not in ODOMETRY_TYPES:
@@ -56,6 +61,9 @@ class DenseOdometryConfig:
             raise ConfigError("odometry.mode", f"must be one of {MODES}, got '{self.mode}'")
         if self.algo not in ("common", "fast"):
             raise ConfigError("odometry.algo", f"must be 'common' or 'fast', got '{self.algo}'")
+        if not 0 < self.max_points_part <= 1:
+            raise ConfigError("odometry.max_points_part",
+                              f"must be in (0, 1], got {self.max_points_part!r}")
         if not 0 <= self.min_depth < self.max_depth:
             raise ConfigError("odometry.max_depth", "need 0 <= min_depth < max_depth")
 
@@ -67,45 +75,27 @@ def make_odometry(cfg: DenseOdometryConfig, K: np.ndarray):
     settings.setMaxDepth(cfg.max_depth)
     settings.setMaxTranslation(cfg.max_translation)
     settings.setMaxRotation(cfg.max_rotation)
+    settings.setMaxPointsPart(cfg.max_points_part)
     algo = cv2.OdometryAlgoType_FAST if cfg.algo == "fast" else cv2.OdometryAlgoType_COMMON
     return cv2.Odometry(ODOMETRY_TYPES[cfg.type], settings, algo)
 
 
-def camera_points(frame: RGBDFrame) -> tuple[torch.Tensor, np.ndarray]:
-    """Back-projected valid depth of a frame: ``points (M, 3)`` and their flat pixel indices."""
-    K = frame.intrinsics.matrix_tensor()
-    depth = torch.from_numpy(np.ascontiguousarray(frame.depth, dtype=np.float32))[None, None]
-    pts = backproject_depth(depth, K).flatten(2).transpose(1, 2)[0]
-    valid = np.flatnonzero(frame.depth.reshape(-1) > 0)
-    return pts[torch.from_numpy(valid)], valid
-
-
-def splat_to_view(frame: RGBDFrame, T_dst_src: np.ndarray, cached=None
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def splat_to_view(frame: RGBDFrame, T_dst_src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Forward-warp a frame's depth and grey image into a nearby view (z-buffered splat).
 
     ``(depth (H, W) float32, grey (H, W) uint8)``; pixels nothing lands on get depth 0.
-    ``cached`` is :func:`camera_points` of the frame, reused across calls.
     """
-    H, W = frame.height, frame.width
-    pts, valid = cached if cached is not None else camera_points(frame)
-    q = transform_points(torch.from_numpy(T_dst_src).float(), pts)
-    uv = project(q, frame.intrinsics.matrix_tensor())
-    z = q[:, 2].numpy()
-    u, v = uv[:, 0].round().long().numpy(), uv[:, 1].round().long().numpy()
-    ok = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    gray = gray_u8(frame).reshape(-1)[valid][ok]
-    u, v, z = u[ok], v[ok], z[ok]
-    order = np.argsort(-z, kind="stable")  # nearest written last wins the pixel
-    out_d = np.zeros((H, W), np.float32)
-    out_g = np.zeros((H, W), np.uint8)
-    out_d[v[order], u[order]] = z[order]
-    out_g[v[order], u[order]] = gray[order]
-    return out_d, out_g
+    depth = torch.from_numpy(np.ascontiguousarray(frame.depth, dtype=np.float32))[None, None]
+    out_d, idx = splat_depth(depth, torch.from_numpy(np.asarray(T_dst_src)).float(),
+                             frame.intrinsics.matrix_tensor(), return_index=True)
+    idx = idx[0, 0].numpy()
+    gray = gray_u8(frame).reshape(-1)
+    out_g = np.where(idx >= 0, gray[np.maximum(idx, 0)], 0).astype(np.uint8)
+    return out_d[0, 0].numpy(), out_g
 
 
 def relative_transform(odom, src: RGBDFrame, dst: RGBDFrame, T_guess: np.ndarray | None = None,
-                       cached=None, depth_only: bool = False) -> np.ndarray | None:
+                       depth_only: bool = False) -> np.ndarray | None:
     """``T_dst_src`` (source camera -> destination camera) or None on failure.
 
     OpenCV's ``compute`` takes no initial guess and only converges within a few degrees,
@@ -114,7 +104,7 @@ def relative_transform(odom, src: RGBDFrame, dst: RGBDFrame, T_guess: np.ndarray
     """
     src_d, src_g = src.depth, gray_u8(src)
     if T_guess is not None:
-        src_d, src_g = splat_to_view(src, T_guess, cached)
+        src_d, src_g = splat_to_view(src, T_guess)
     try:
         if depth_only:  # OpenCV's ICP refuses the four-image overload
             ok, Rt = odom.compute(src_d, dst.depth)
@@ -139,7 +129,6 @@ class DenseOdometry:
         self.ref: RGBDFrame | None = None
         self.ref_pose: np.ndarray | None = None
         self.prev: tuple[RGBDFrame, np.ndarray] | None = None  # last tracked frame and pose
-        self._cache = None  # (reference frame, its camera points) for the splat
         self.motion = MotionModel()
         self.n_fail_run = 0
         self.n_keyframes = 0
@@ -156,10 +145,7 @@ class DenseOdometry:
         if ref is not self.prev_frame():
             # far from the reference: start from the constant-velocity prediction
             guess = np.linalg.inv(self.motion.predict()) @ ref_pose
-        if guess is not None and (self._cache is None or self._cache[0] is not ref):
-            self._cache = (ref, camera_points(ref))
         rel = relative_transform(self.odom, ref, frame, guess,
-                                 None if guess is None else self._cache[1],
                                  depth_only=self.cfg.type == "depth")
         if rel is None:
             return None

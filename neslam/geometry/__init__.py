@@ -51,6 +51,7 @@ from neslam.geometry.raycast import make_intersector, render_mesh_depth
 from neslam.geometry.warp import (
     depth_consistency,
     reproject_depth,
+    splat_depth,
     warp_frame_depth,
     warp_homography,
 )
@@ -64,6 +65,6 @@ __all__ = [
     "pose_inverse",
     "preset", "project", "quat_xyzw_to_matrix", "ray_directions", "relative_pose",
     "render_mesh_depth", "reproject_depth", "se3_exp", "se3_log", "similarity_matrix",
-    "so3_exp", "so3_log", "transform_points", "tum_to_matrix", "umeyama", "undistort_maps",
-    "unproject", "warp_frame_depth", "warp_homography", "world_to_pixels",
+    "so3_exp", "so3_log", "splat_depth", "transform_points", "tum_to_matrix", "umeyama",
+    "undistort_maps", "unproject", "warp_frame_depth", "warp_homography", "world_to_pixels",
 ]

@@ -121,3 +121,58 @@ def depth_consistency(
     tol = torch.clamp(rel_thresh * z, min=abs_thresh)
     ok = inside & (depth_a[:, 0] > 0) & (d_b > 0) & (z > 0) & ((z - d_b).abs() < tol)
     return ok[:, None]
+
+
+def splat_depth(
+    depth_src: torch.Tensor,
+    T_dst_src: torch.Tensor,
+    K_src: torch.Tensor,
+    K_dst: torch.Tensor | None = None,
+    size: tuple[int, int] | None = None,
+    return_index: bool = False,
+):
+    """Forward-warp a depth map into another view: each source point to its nearest
+    destination pixel, the nearest point winning (a z-buffer).
+
+    The backward warps above need the destination's depth; this gives an estimate of it
+    (e.g. a depth prior for rendering a view near a keyframe). Pixels no point lands on,
+    disocclusions and the view's new border, are 0.
+
+    Args:
+        depth_src: ``(B, 1, H, W)`` (0 = missing).
+        T_dst_src: ``(B, 4, 4)`` or ``(4, 4)`` source-to-destination rigid transform.
+        K_src: ``(B, 3, 3)`` or ``(3, 3)``; ``K_dst`` defaults to it.
+        size: destination ``(h, w)``; defaults to the source's.
+
+    Returns:
+        depth ``(B, 1, h, w)`` of the destination camera (z, not ray length); with
+        ``return_index`` also the flat source pixel ``(B, 1, h, w)`` that won each pixel
+        (-1 = none), to carry other source channels along (ties: the larger index).
+    """
+    _check_image(depth_src, "depth_src")
+    B, _, H, W = depth_src.shape
+    h, w = (H, W) if size is None else size
+    K_dst = K_src if K_dst is None else K_dst
+    K_dst = K_dst[None].expand(B, 3, 3) if K_dst.dim() == 2 else K_dst
+    T = T_dst_src[None].expand(B, 4, 4) if T_dst_src.dim() == 2 else T_dst_src
+    pts = backproject_depth(depth_src, K_src).flatten(2).transpose(1, 2)  # (B, HW, 3)
+    pts = transform_points(T.to(pts.dtype), pts)
+    z = pts[..., 2]
+    uv = project(pts, K_dst[:, None].expand(B, H * W, 3, 3).to(pts.dtype)).round()
+    ok = (depth_src.flatten(1) > 0) & (z > 1e-6) & _inside(uv, w, h)
+    u = uv[..., 0].clamp(0, w - 1).long()
+    v = uv[..., 1].clamp(0, h - 1).long()
+    flat = torch.where(ok, v * w + u, torch.full_like(u, h * w))  # h * w: a discard slot
+    zbuf = torch.full((B, h * w + 1), float("inf"), dtype=z.dtype, device=z.device)
+    zbuf = zbuf.scatter_reduce(1, flat, torch.where(ok, z, torch.full_like(z, float("inf"))),
+                               reduce="amin")
+    out = zbuf[:, : h * w]
+    depth = torch.where(torch.isfinite(out), out, torch.zeros_like(out)).reshape(B, 1, h, w)
+    if not return_index:
+        return depth
+    won = ok & (z == zbuf.gather(1, flat))
+    src = torch.arange(H * W, device=z.device).expand(B, -1)
+    index = torch.full((B, h * w + 1), -1, dtype=torch.long, device=z.device)
+    index = index.scatter_reduce(1, torch.where(won, flat, torch.full_like(flat, h * w)),
+                                 torch.where(won, src, torch.full_like(src, -1)), reduce="amax")
+    return depth, index[:, : h * w].reshape(B, 1, h, w)

@@ -231,15 +231,25 @@ def textured_plane_renderer(texture: np.ndarray, plane_z: float = 2.0,
     return render
 
 
-def field_render_fn(field, near: float, far: float, scale: float = 1.0, **render_kw) -> RenderFn:
+EDGE_STEP = 0.05  # relative depth range of a 3x3 window above which a warped prior is dropped
+
+
+def field_render_fn(field, near: float, far: float, scale: float = 1.0, prior_from=None,
+                    **render_kw) -> RenderFn:
     """``render_fn`` over a neural map: :func:`neslam.render.render_image` of ``field``.
 
     ``scale < 1`` renders at that fraction of the requested size and upsamples (bilinear
     colour, nearest depth, so no depth is invented across edges): rendering, not the
     detector, dominates refinement cost on a CPU.
+
+    ``prior_from = (depth (H, W), T_wc (4, 4), intrinsics)`` of a nearby frame (the keyframe
+    being refined): its depth, forward-warped into each rendered view, is the depth prior the
+    surface samples follow, so those pixels need one render pass instead of
+    ``prior_passes`` (only the pixels the warp leaves empty pay for the extra passes).
     """
     import torch.nn.functional as F
 
+    from neslam.geometry import pose_inverse, splat_depth
     from neslam.render import render_image
 
     if not 0 < scale <= 1:
@@ -251,7 +261,21 @@ def field_render_fn(field, near: float, far: float, scale: float = 1.0, **render
         W, H = intrinsics.width, intrinsics.height
         small = intrinsics if scale == 1 else intrinsics.resize(max(int(round(W * scale)), 8),
                                                                  max(int(round(H * scale)), 8))
-        out = render_image(field, T, small, near, far, **render_kw)
+        kw = dict(render_kw)
+        if prior_from is not None:
+            d_src, T_src, intr_src = prior_from
+            d_src = torch.as_tensor(d_src, dtype=torch.float32, device=dev)
+            T_src = torch.as_tensor(T_src, dtype=torch.float32, device=dev)
+            d = splat_depth(d_src[None, None], pose_inverse(T) @ T_src,
+                            intr_src.matrix_tensor(dev), small.matrix_tensor(dev),
+                            (small.height, small.width))
+            # near a depth edge the warp mixes the two surfaces (and a disocclusion shows the
+            # foreground): no prior there, those pixels get the rendered one
+            far_d = F.max_pool2d(d, 3, 1, 1)
+            near_d = -F.max_pool2d(-torch.where(d > 0, d, far_d), 3, 1, 1)
+            kw["prior_depth"] = torch.where(far_d - near_d < EDGE_STEP * d, d,
+                                            torch.zeros_like(d))[0, 0]
+        out = render_image(field, T, small, near, far, **kw)
         color, depth = out["color"].cpu(), out["depth"].cpu()
         if small is not intrinsics:
             color = F.interpolate(color.permute(2, 0, 1)[None], size=(H, W), mode="bilinear",

@@ -102,12 +102,20 @@ class TrackingConfig:
     # "odometry" (OpenCV dense RGB-D odometry from the previous frame, checked against the
     # velocity guess with the jump limits above; neslam.slam.motion_prior)
     motion_prior: str = "velocity"
+    # share of the valid pixels the odometry prior uses (OpenCV's default 0.07). Frame to
+    # frame at 320x240, 1.0 cuts the translation error on synthetic rooms: seed-0 room
+    # 0.34 -> 0.07 cm (0.07 overestimated the translation by 26 %), rotation 0.058 -> 0.024
+    # deg; three other rooms 0.30 -> 0.20, 0.19 -> 0.07, 0.21 -> 0.08 cm. tum_fr1_rpy_200:
+    # about the same (0.36 -> 0.34 cm, 0.33 -> 0.37 deg), so the TUM preset keeps 0.07
+    odometry_points: float = 1.0
     # --- keypoint tracking (Sec. III-D/E) ---------------------------------------------------
     # "random": n_pixels uniform valid-depth pixels redrawn every iteration, L_D_v + l1 L_c
     # (NICE-SLAM's tracker, the core's baseline); "keypoints": the frame's detected keypoints
     # with patch-wise losses and the ICP term; too few keypoints fall back to random pixels.
     selector: str = "random"
-    n_keypoints: int = 48  # tracking keypoints (x 9 rays with 3x3 patches)
+    # tracking keypoints (x 9 rays with 3x3 patches): 32 = 288 rays, three quarters of the
+    # random tracker's 384, so keypoint tracking (with refinement) costs no more per frame
+    n_keypoints: int = 32
     min_keypoints: int = 12  # fewer detected: random pixels fill up (logged)
     keypoint_threshold: float = 0.005
     keypoint_nms: int = 3
@@ -123,12 +131,17 @@ class TrackingConfig:
     # correspondence of a projected previous keypoint: the current keypoint of best
     # descriptor similarity within icp_radius px (0 = simply the nearest one); pairs
     # farther apart than icp_max_px are outliers
-    icp_radius: float = 24.0
+    icp_radius: float = 8.0
     icp_max_px: float = 24.0
     icp_trim: float = 0.5  # fraction of ICP pairs kept (smallest errors); 1 = all
     # keyframes (besides the previous frame) whose keypoints also enter L_ICP, one term each:
     # those that see most of the current view. 0 = the previous frame only (the paper's term)
-    icp_keyframes: int = 0
+    # The odometry guess lands within a few pixels, so pairs are searched within 8 px (at GT
+    # poses on tum_fr1_rpy_200, previous-frame pairs within 3 px of the true projection: 40 %
+    # at 24 px, 64 % at 8 px; keyframe pairs 19 -> 45 %). tum_fr1_rpy_200, seeds 0 / 1 / 2:
+    # ATE 2.71 / 2.96 / 2.89 cm with 3 references against 3.48 / 3.61 (s0 / s1) for the
+    # previous frame alone at 24 px; synthetic room, seed 0: 0.99 cm against 3.09
+    icp_keyframes: int = 3
     # keypoint mode: start from the ICP term's closed-form minimiser (RANSAC rigid fit of the
     # matched keypoints' 3-D points) instead of the constant-velocity guess when at least
     # init_min_inliers pairs agree within init_threshold metres. Not where the odometry motion
@@ -151,7 +164,10 @@ class RefineConfig:
     """NeRF-based self-supervised refinement of the keypoint net (Sec. III-D), keypoint mode."""
 
     enabled: bool = True
-    every: int = 3  # refine on every k-th keyframe
+    # refine on every k-th keyframe. tum_fr1_rpy_200, seed 0, 48 keypoints: ATE 2.82 cm without
+    # refinement, 2.71 on every 3rd, 3.10 on every 6th: within the seed-to-seed spread, so the
+    # cheaper one
+    every: int = 6
     views: int = 1  # virtual views rendered per refinement
     steps: int = 3  # detector updates per refinement
     lr: float = 3e-4
@@ -163,6 +179,11 @@ class RefineConfig:
     # render passes of a virtual view (render_image's prior_passes: the views have no depth
     # prior). 3 -> 2 on a tum_fr1_rpy_200 map: 28 % less time, median depth change 0.03 cm
     render_passes: int = 2
+    # the keyframe's depth, forward-warped into each virtual view, as its render prior: one
+    # pass for the pixels it covers instead of render_passes. On a tum_fr1_rpy_200 map (GT
+    # poses, 8 keyframes): 35 % less render time, 96.7 % of the keypoint labels equal to
+    # those of a 3-pass render (2 passes: 98.3 %)
+    warped_prior: bool = True
     train: str = "detector"  # "detector": head only; "all": encoder too (drifts descriptors)
 
 
@@ -320,6 +341,7 @@ class SLAMConfig:
         _check_choice("tracking.selector", t.selector, ("random", "keypoints"))
         _check_range("tracking.average_iters", t.average_iters, 0, t.iters)
         _check_choice("tracking.motion_prior", t.motion_prior, ("velocity", "odometry"))
+        _check_range("tracking.odometry_points", t.odometry_points, 0, 1, lo_open=True)
         _check_range("tracking.n_keypoints", t.n_keypoints, 1, 100_000)
         _check_range("tracking.min_keypoints", t.min_keypoints, 0, t.n_keypoints)
         _check_range("tracking.keypoint_threshold", t.keypoint_threshold, 0, 1)

@@ -248,7 +248,9 @@ class KeypointFrontend:
         render = field_render_fn(field, r.near, r.far, scale=self.cfg.refine.scale,
                                  chunk=o.render_chunk, n_strat=o.render_strat,
                                  n_surface=o.render_surface,
-                                 prior_passes=self.cfg.refine.render_passes)
+                                 prior_passes=self.cfg.refine.render_passes,
+                                 prior_from=((kf.depth, kf.pose, kf.intrinsics)
+                                             if self.cfg.refine.warped_prior else None))
         stats = self.refiner.refine(kf.color, kf.depth, kf.pose.double().cpu(), kf.intrinsics,
                                     render)
         stats["frame"] = kf.index

@@ -26,9 +26,11 @@ class OdometryPrior:
     constant-velocity guess (a wrong odometry match would otherwise drag the pose away).
     """
 
-    def __init__(self, max_translation: float, max_rotation_deg: float):
+    def __init__(self, max_translation: float, max_rotation_deg: float,
+                 points: float = 0.07):
         self.max_translation = max_translation
         self.max_rotation_deg = max_rotation_deg
+        self.points = points  # share of the valid pixels the odometry uses
         self.prev: tuple[RGBDFrame, np.ndarray] | None = None
         self.odom = None
         self.K = None
@@ -46,7 +48,9 @@ class OdometryPrior:
             return cv_guess, False
         K = frame.intrinsics.matrix()
         if self.odom is None or not np.allclose(K, self.K):
-            self.odom, self.K = make_odometry(DenseOdometryConfig(), K), K
+            cfg = DenseOdometryConfig(max_points_part=self.points)
+            cfg.validate()
+            self.odom, self.K = make_odometry(cfg, K), K
         prev_frame, prev_pose = self.prev
         t0 = time.perf_counter()
         rel = relative_transform(self.odom, prev_frame, frame)  # prev camera -> this camera

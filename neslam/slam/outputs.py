@@ -129,6 +129,12 @@ def trajectory_metrics(gt_stamps, gt_poses, est_stamps, est_poses, rpe_delta: in
         "n_matched": res["n_matched"],
         "nothing_tracked": res["nothing_tracked"],
     }
+    # the Sim(3) fit's scale shows a scale drift the SE(3) ATE hides inside its error: < 1
+    # means the estimate travelled farther than the camera did
+    sim = evaluate_trajectory(gt_stamps, gt_poses, est_stamps, est_poses, align="sim3",
+                              rpe_delta=rpe_delta, rpe_unit="frames")
+    out["ate_sim3_cm"] = sim["ate"]["rmse"] * 100.0
+    out["sim3_scale"] = sim["scale"]
     if res["rpe"] is not None:
         out[f"rpe{rpe_delta}_trans_rmse_cm"] = res["rpe"]["trans_rmse"] * 100.0
         out[f"rpe{rpe_delta}_rot_rmse_deg"] = res["rpe"]["rot_rmse"]

@@ -214,7 +214,8 @@ class NeSLAM:
             from neslam.slam.motion_prior import OdometryPrior
 
             self.odometry = OdometryPrior(cfg.tracking.max_translation,
-                                          cfg.tracking.max_rotation_deg)
+                                          cfg.tracking.max_rotation_deg,
+                                          cfg.tracking.odometry_points)
         t_start = time.perf_counter()
         self._frames(dataset, gt)
         wall = time.perf_counter() - t_start

@@ -100,3 +100,85 @@ def test_depth_consistency_flags_inconsistent_pixels():
     assert ok2[..., 30:40, 30:40].all() == ok[..., 30:40, 30:40].all()
     assert math.isclose(float(ok2[..., 30:, 30:].float().mean()),
                         float(ok[..., 30:, 30:].float().mean()))
+
+
+def test_splat_depth_identity_gives_the_depth_back():
+    from neslam.geometry import splat_depth
+
+    d = plane_depth(torch.eye(4, dtype=torch.float64)[None])
+    d[..., 5:9, 10:20] = 0  # a hole stays a hole
+    out = splat_depth(d, torch.eye(4, dtype=torch.float64), INTR.matrix_tensor(dtype=torch.float64))
+    assert torch.allclose(out, d, atol=1e-9)
+
+
+def test_splat_depth_matches_the_analytic_plane_in_the_moved_view():
+    from neslam.geometry import splat_depth
+
+    K = INTR.matrix_tensor(dtype=torch.float64)
+    T_a = torch.eye(4, dtype=torch.float64)[None]
+    T_b = T_a @ se3_exp(torch.tensor([[0.05, -0.03, 0.02, 0.02, -0.03, 0.01]],
+                                     dtype=torch.float64))
+    out = splat_depth(plane_depth(T_a), (pose_inverse(T_b) @ T_a)[0], K)
+    truth = plane_depth(T_b)
+    hit = out > 0
+    inner = torch.zeros_like(hit)
+    inner[..., 4:-4, 4:-4] = True
+    assert hit[inner].float().mean() > 0.9  # the view moved a few pixels: its border is new
+    # nearest-pixel splatting: a point lands within half a pixel of its true pixel
+    assert ((out - truth).abs()[hit] / truth[hit]).max() < 0.01
+
+
+def test_splat_depth_keeps_the_nearest_point_like_a_brute_force_z_buffer():
+    from neslam.geometry import project, splat_depth, transform_points, unproject
+
+    g = torch.Generator().manual_seed(3)
+    h, w = 9, 12
+    K = torch.tensor([[10.0, 0, 5.5], [0, 10.0, 4.0], [0, 0, 1]], dtype=torch.float64)
+    d = 1 + 2 * torch.rand(2, 1, h, w, generator=g, dtype=torch.float64)
+    d[0, 0, 2, 3] = 0
+    T = se3_exp(torch.tensor([[0.3, 0.1, -0.1, 0.1, 0.2, -0.1],
+                              [-0.2, 0.0, 0.3, -0.2, 0.1, 0.3]], dtype=torch.float64))
+    out = splat_depth(d, T, K, size=(7, 10))
+    ref = torch.zeros(2, 1, 7, 10, dtype=torch.float64)
+    for b in range(2):
+        for v in range(h):
+            for u in range(w):
+                if d[b, 0, v, u] <= 0:
+                    continue
+                p = unproject(torch.tensor([[u, v]], dtype=torch.float64),
+                              d[b, 0, v, u].reshape(1, 1), K)
+                q = transform_points(T[b], p)
+                if q[0, 2] <= 1e-6:
+                    continue
+                uu, vv = project(q, K)[0].round().long().tolist()
+                if 0 <= uu < 10 and 0 <= vv < 7:
+                    z = ref[b, 0, vv, uu]
+                    ref[b, 0, vv, uu] = q[0, 2] if z == 0 else min(z, q[0, 2])
+    assert (out > 0).sum() > 20 and torch.allclose(out, ref, atol=1e-9)
+
+
+def test_splat_depth_refuses_a_depth_without_channel_axis():
+    import pytest
+
+    from neslam.errors import ShapeError
+    from neslam.geometry import splat_depth
+
+    with pytest.raises(ShapeError, match="depth_src"):
+        splat_depth(torch.ones(5, 6), torch.eye(4), INTR.matrix_tensor())
+
+
+def test_splat_depth_index_names_the_source_pixel_that_won():
+    from neslam.geometry import splat_depth
+
+    g = torch.Generator().manual_seed(4)
+    d = 1 + torch.rand(1, 1, 6, 8, generator=g)
+    T = se3_exp(torch.tensor([[0.05, 0.0, 0.1, 0.0, 0.05, 0.0]]))[0]
+    K = torch.tensor([[8.0, 0, 3.5], [0, 8.0, 2.5], [0, 0, 1]])
+    depth, idx = splat_depth(d, T, K, return_index=True)
+    hit = idx >= 0
+    assert torch.equal(hit, depth > 0) and hit.sum() > 10
+    # the winner's own depth, moved into the view, is the splatted depth
+    from neslam.geometry import backproject_depth, transform_points
+
+    pts = transform_points(T, backproject_depth(d, K).flatten(2).transpose(1, 2)[0])
+    assert torch.allclose(pts[idx[hit], 2], depth[hit])

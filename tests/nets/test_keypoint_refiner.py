@@ -126,3 +126,34 @@ def test_detector_only_refinement_keeps_the_descriptors():
         assert det and rest == desc_moves, train
     with pytest.raises(ValueError, match="train"):
         KeypointRefiner(net, render, train="descriptor")
+
+
+def test_field_render_with_a_warped_keyframe_prior_needs_one_pass():
+    from neslam.geometry import make_pose
+    from neslam.nets.keypoint_refiner import field_render_fn
+    from tests.render.test_image import INTR, TiltedPlaneField, analytic_depth
+
+    class Counting(TiltedPlaneField):
+        points = 0
+
+        def query(self, x, stage="fine"):
+            Counting.points += x.reshape(-1, 3).shape[0]
+            return super().query(x, stage)
+
+    field = Counting()
+    kf_depth = analytic_depth(field, INTR)  # the keyframe sits at the origin
+    T_v = make_pose(torch.eye(3), torch.tensor([0.03, -0.02, 0.0])).numpy()
+    used = {}
+    for name, prior in (("rendered", None), ("warped", (kf_depth, torch.eye(4), INTR))):
+        Counting.points = 0
+        _, depth = field_render_fn(field, 0.1, 6.0, prior_from=prior, prior_passes=2)(T_v, INTR)
+        used[name] = Counting.points
+        # the plane seen from the virtual camera: shift the rays' origin
+        from neslam.geometry import pixel_grid, pixel_rays
+
+        o, d = pixel_rays(pixel_grid(INTR.height, INTR.width).reshape(1, -1, 2),
+                          INTR.matrix_tensor(), torch.as_tensor(T_v).float()[None])
+        truth = ((field.c - o[0] @ field.n) / (d[0] @ field.n)).reshape(INTR.height, INTR.width)
+        assert (depth - truth).abs()[2:-2, 2:-2].max() < 0.02, name
+    # the prior covers all but the new border: close to half the points of two passes
+    assert used["warped"] < 0.65 * used["rendered"]

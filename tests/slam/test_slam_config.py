@@ -63,6 +63,8 @@ def test_parse_override():
     ("render.near=.nan", "render.near"),
     ("mapping.fine_ratio=0.1", "mapping.fine_ratio"),
     ("mapping.lr_beta=-1", "mapping.lr_beta"),
+    ("tracking.odometry_points=0", "tracking.odometry_points"),
+    ("tracking.odometry_points=1.5", "tracking.odometry_points"),
 ])
 def test_bad_values_name_the_field(item, field):
     with pytest.raises(ConfigError) as e:

@@ -298,7 +298,7 @@ def test_keyframe_references_pick_the_keyframes_that_see_the_view():
     assert torch.equal(refs[0].prev_pose, torch.eye(4)) and refs[0].cur_uv is cur.uv
     assert fe.reference_terms(cur, T_true, K, 80, 60) and fe.summary()[
         "icp_keyframe_terms_mean"] == 1.0
-    off = KeypointFrontend(load_config(None, ["refine.enabled=false"]))
+    off = KeypointFrontend(load_config(None, ["refine.enabled=false", "tracking.icp_keyframes=0"]))
     off.remember_keyframe(kf0, torch.eye(4), 0)
     assert off.reference_terms(cur, T_true, K, 80, 60) == []  # icp_keyframes = 0: none
 

@@ -74,3 +74,26 @@ def test_textureless_flat_frame_falls_back(tum_pair):
     prior.remember(prev, T_prev)
     guess, ok = prior.guess(blank, T_prev)
     assert not ok and torch.equal(guess, T_prev) and prior.failures == [cur.index]
+
+
+def test_odometry_on_all_pixels_is_closer_to_the_truth_than_on_opencvs_sample(tmp_path):
+    # OpenCV's default uses 7 % of the valid pixels; on 320x240 synthetic rooms all of them
+    # cut the frame-to-frame translation error about 1.5-3x (measured over 20 pairs each)
+    from neslam.data import open_dataset
+    from neslam.data.synth import generate
+
+    root = generate(tmp_path / "room", n_frames=7, width=320, height=240, seed=0,
+                    noise="default", photo_dir=None, progress=False)
+    ds = open_dataset(root)
+    gt = ds.gt_poses()
+    err = {}
+    for points in (0.07, 1.0):
+        e = []
+        for i in range(1, len(ds)):
+            prior = OdometryPrior(0.15, 15.0, points)
+            prior.remember(ds[i - 1], torch.from_numpy(gt[i - 1]))
+            guess, ok = prior.guess(ds[i], torch.from_numpy(gt[i - 1]))
+            assert ok
+            e.append(pose_distance(torch.from_numpy(gt[i]), guess)[0])
+        err[points] = float(np.mean(e))
+    assert err[1.0] < 0.7 * err[0.07]

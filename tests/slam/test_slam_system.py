@@ -149,3 +149,24 @@ def test_odometry_motion_prior_run_falls_back_on_a_blank_frame(tiny_room, fast_c
     assert len(poses) == 5 and np.isfinite(poses).all()
     # the clean frames do get the odometry guess
     assert len(m["tracking"]["odometry_failed_frames"]) < 4
+
+
+def test_trajectory_metrics_report_the_scale_drift_of_an_estimate():
+    from scipy.spatial.transform import Rotation
+
+    from neslam.slam.outputs import trajectory_metrics
+
+    rng = np.random.default_rng(0)
+    n = 90
+    gt = np.tile(np.eye(4), (n, 1, 1))
+    gt[:, :3, :3] = Rotation.from_rotvec(np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
+                                         ).as_matrix()
+    gt[:, :3, 3] = np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
+    est = gt.copy()
+    est[:, :3, 3] *= 1.25  # a camera path a quarter too long
+    stamps = np.arange(n) * 0.033
+    m = trajectory_metrics(stamps, gt, stamps, est)
+    assert m["sim3_scale"] == pytest.approx(0.8, abs=1e-6)
+    assert m["ate_sim3_cm"] < 1e-6 < m["ate_rmse_cm"]
+    same = trajectory_metrics(stamps, gt, stamps, gt)
+    assert same["sim3_scale"] == pytest.approx(1.0) and same["ate_sim3_cm"] < 1e-6
