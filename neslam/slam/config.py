@@ -114,7 +114,8 @@ class TrackingConfig:
     # with patch-wise losses and the ICP term; too few keypoints fall back to random pixels.
     selector: str = "random"
     # tracking keypoints (x 9 rays with 3x3 patches): 32 = 288 rays, three quarters of the
-    # random tracker's 384, so keypoint tracking (with refinement) costs no more per frame
+    # random tracker's 384, to pay for detection and refinement. 60 frames alone, s/frame
+    # against random pixels: tum_fr1_rpy_200 2.06 / 2.12, synthetic room 2.02 / 1.86
     n_keypoints: int = 32
     min_keypoints: int = 12  # fewer detected: random pixels fill up (logged)
     keypoint_threshold: float = 0.005
