@@ -28,9 +28,13 @@ class OdometryPrior:
 
     def __init__(self, max_translation: float, max_rotation_deg: float,
                  points: float = 0.07):
+        from neslam.baselines.dense_odometry import DenseOdometryConfig
+
         self.max_translation = max_translation
         self.max_rotation_deg = max_rotation_deg
-        self.points = points  # share of the valid pixels the odometry uses
+        # points: share of the valid pixels the odometry uses (OpenCV's default 0.07)
+        self.odom_cfg = DenseOdometryConfig(max_points_part=points)
+        self.odom_cfg.validate()
         self.prev: tuple[RGBDFrame, np.ndarray] | None = None
         self.odom = None
         self.K = None
@@ -38,19 +42,13 @@ class OdometryPrior:
         self.seconds = 0.0
 
     def guess(self, frame: RGBDFrame, cv_guess: torch.Tensor) -> tuple[torch.Tensor, bool]:
-        from neslam.baselines.dense_odometry import (
-            DenseOdometryConfig,
-            make_odometry,
-            relative_transform,
-        )
+        from neslam.baselines.dense_odometry import make_odometry, relative_transform
 
         if self.prev is None:
             return cv_guess, False
         K = frame.intrinsics.matrix()
         if self.odom is None or not np.allclose(K, self.K):
-            cfg = DenseOdometryConfig(max_points_part=self.points)
-            cfg.validate()
-            self.odom, self.K = make_odometry(cfg, K), K
+            self.odom, self.K = make_odometry(self.odom_cfg, K), K
         prev_frame, prev_pose = self.prev
         t0 = time.perf_counter()
         rel = relative_transform(self.odom, prev_frame, frame)  # prev camera -> this camera

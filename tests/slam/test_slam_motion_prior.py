@@ -97,3 +97,8 @@ def test_odometry_on_all_pixels_is_closer_to_the_truth_than_on_opencvs_sample(tm
             e.append(pose_distance(torch.from_numpy(gt[i]), guess)[0])
         err[points] = float(np.mean(e))
     assert err[1.0] < 0.7 * err[0.07]
+
+
+def test_odometry_prior_refuses_a_point_share_outside_0_1_when_built():
+    with pytest.raises(ConfigError, match="max_points_part"):
+        OdometryPrior(0.15, 15.0, points=0.0)
