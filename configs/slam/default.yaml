@@ -46,6 +46,7 @@ tracking:
   odometry_points: 1.0
   average_iters: 0
   selector: random
+  keypoint_lr_scale: 1.0
   n_keypoints: 32
   min_keypoints: 12
   keypoint_threshold: 0.005

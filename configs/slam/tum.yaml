@@ -11,6 +11,12 @@ tracking:
   motion_prior: odometry
   odometry_points: 0.07  # OpenCV's default: 1.0 gives the same frame-to-frame error here
   lr: 0.00025
+  # keypoints track at 5e-4. Their pixels are fixed, not redrawn every iteration, so the
+  # larger step does not turn into jitter, and 8 steps at 2.5e-4 cannot undo the odometry
+  # guess's ~0.35 deg per-frame rotation error. Keypoints, seeds 0 / 1 / 2: ATE 2.95 / 2.88 /
+  # 3.03 -> 2.65 / 2.76 / 2.68 cm (RPE-30 rotation 2.20 -> 2.22 deg, means); 7.5e-4 scored
+  # 2.65 cm / 2.51 deg (seed 0). Random pixels at 5e-4: 3.01 cm but 4.17 deg (seed 0)
+  keypoint_lr_scale: 2.0
 mapping:
   window: 10  # large real scenes: ten active frames (Sec. IV-A)
   # beta stays at field.beta_init (see MappingConfig.lr_beta). Sequential, random pixels:

@@ -113,6 +113,10 @@ class TrackingConfig:
     # (NICE-SLAM's tracker, the core's baseline); "keypoints": the frame's detected keypoints
     # with patch-wise losses and the ICP term; too few keypoints fall back to random pixels.
     selector: str = "random"
+    # keypoint mode tracks at this multiple of the lr (frames that fall back to random pixels
+    # keep the lr). The TUM preset doubles it; on the synthetic room, where the lr is already
+    # 4x TUM's, doubling it made keypoint ATE worse: 0.99 / 1.18 -> 1.31 / 1.98 cm (seeds 0 / 1)
+    keypoint_lr_scale: float = 1.0
     # tracking keypoints (x 9 rays with 3x3 patches): 32 = 288 rays, three quarters of the
     # random tracker's 384, to pay for detection and refinement. 60 frames alone, s/frame
     # against random pixels: tum_fr1_rpy_200 2.06 / 2.12, synthetic room 2.02 / 1.86
@@ -340,6 +344,7 @@ class SLAMConfig:
         _check_range("tracking.min_valid_pixels", t.min_valid_pixels, 1, 1_000_000)
         _check_range("tracking.lr_decay", t.lr_decay, 0, 1, lo_open=True)
         _check_choice("tracking.selector", t.selector, ("random", "keypoints"))
+        _check_range("tracking.keypoint_lr_scale", t.keypoint_lr_scale, 0, 100, lo_open=True)
         _check_range("tracking.average_iters", t.average_iters, 0, t.iters)
         _check_choice("tracking.motion_prior", t.motion_prior, ("velocity", "odometry"))
         _check_range("tracking.odometry_points", t.odometry_points, 0, 1, lo_open=True)

@@ -37,7 +37,8 @@ class Detections:
 
 
 def select_tracking_keypoints(uv: torch.Tensor, depth: torch.Tensor, n: int, patch: int,
-                              max_depth_step: float = 0.0, grid: int = 0) -> torch.Tensor:
+                              max_depth_step: float = 0.0, grid: int = 0,
+                              uv_depth: torch.Tensor | None = None) -> torch.Tensor:
     """Indices (at most ``n``) of the tracking keypoints among detections ``uv (M, 2)``,
     sorted best first, on prior depth ``(H, W)``.
 
@@ -46,14 +47,15 @@ def select_tracking_keypoints(uv: torch.Tensor, depth: torch.Tensor, n: int, pat
     patch across a depth edge mixes two surfaces, and there both the sensor and the render are
     least reliable. With ``grid`` > 0 the image is cut into ``grid x grid`` cells and the best
     qualifying keypoint of each cell comes first (spread over the view, as ORB-SLAM buckets
-    its features), then the rest by score.
+    its features), then the rest by score. ``uv_depth (M,)``: the depth at ``uv`` where the
+    caller has already sampled it.
     """
     from neslam.nets.keypoint_matching import sample_depth_nearest
     from neslam.slam.tracker import patch_offsets
 
     if uv.shape[0] == 0:
         return torch.zeros(0, dtype=torch.long, device=uv.device)
-    d = sample_depth_nearest(depth, uv)
+    d = sample_depth_nearest(depth, uv) if uv_depth is None else uv_depth
     ok = d > 0
     if max_depth_step > 0:
         off = patch_offsets(patch, uv.device).to(uv.dtype)
@@ -136,7 +138,7 @@ class KeypointFrontend:
         d = sample_depth_nearest(depth, uv)
         # detections come sorted by score: the best qualifying n are the tracking pixels
         keep = select_tracking_keypoints(uv, depth, c.n_keypoints, c.patch_size,
-                                         c.keypoint_max_depth_step, c.keypoint_grid)
+                                         c.keypoint_max_depth_step, c.keypoint_grid, d)
         self.detect_seconds += time.perf_counter() - t0
         return Detections(uv, desc, d, uv[keep])
 

@@ -201,7 +201,8 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     metrics["tracking"] = {
         "failures": len(st.failures),
         "failed_frames": [[i, r] for i, r in st.failures],
-        "lr": cfg.tracking_lr(),
+        "lr": cfg.tracking_lr(),  # random pixels; keypoints at lr x keypoint_lr_scale
+        "keypoint_lr_scale": cfg.tracking.keypoint_lr_scale,
         "selector": cfg.tracking.selector,
         "motion_prior": cfg.tracking.motion_prior,
     }

@@ -212,8 +212,9 @@ class Tracker:
         c = self.cfg.tracking
         t0 = time.perf_counter()
         r = c.lr_trans_ratio
+        lr = self.lr * (c.keypoint_lr_scale if target.keypoints is not None else 1.0)
         param = PoseParameter(guess.detach().clone(), scale=[r, r, r, 1.0, 1.0, 1.0])
-        opt = torch.optim.Adam([param.delta], lr=self.lr, betas=(0.9, 0.999))
+        opt = torch.optim.Adam([param.delta], lr=lr, betas=(0.9, 0.999))
         first = last = math.nan
         reason = "ok"
         it = 0
@@ -222,7 +223,7 @@ class Tracker:
             # geometric decay from lr to lr * lr_decay over the iterations
             frac = it / max(c.iters - 1, 1)
             for group in opt.param_groups:
-                group["lr"] = self.lr * c.lr_decay ** frac
+                group["lr"] = lr * c.lr_decay ** frac
             uv = self.pixels(target, select, c.n_pixels).to(guess.device)
             loss = self.loss(field, target, uv, param()[0])
             value = float(loss.detach())

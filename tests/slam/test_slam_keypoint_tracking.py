@@ -138,10 +138,31 @@ def test_icp_descriptor_check_drops_disagreeing_pairs():
                                        ("tracking.icp_keyframes", -1),
                                        ("tracking.keypoint_max_depth_step", -0.1),
                                        ("tracking.keypoint_grid", -2),
+                                       ("tracking.keypoint_lr_scale", 0.0),
                                        ("refine.render_passes", 0)])
 def test_bad_keypoint_config_names_the_field(key, value):
     with pytest.raises(ConfigError, match=key):
         load_config(None, [f"{key}={value}"])
+
+
+def test_keypoint_mode_steps_at_its_own_lr():
+    # one Adam step moves every se(3) coordinate by the lr: keypoint targets by
+    # lr x keypoint_lr_scale, random-pixel targets (and fallbacks) by the lr itself
+    cfg = load_config(None, ["tracking.iters=1", "tracking.keypoint_lr_scale=3"])
+    tracker = Tracker(cfg, lr=1e-3)
+    goal = perturb_pose(torch.eye(4), [0.1, -0.1, 0.1, 0.1, -0.1, 0.1])
+    tracker.loss = lambda field, target, uv, T: ((T - goal) ** 2).sum()
+    z = torch.zeros(60, 80)
+    rgb, kps = torch.zeros(60, 80, 3), torch.full((4, 2), 30.0)
+    targets = {"kp": TrackTarget(rgb, z, z, K, keypoints=kps), "random": TrackTarget(rgb, z, z, K)}
+    steps = {}
+    for name, tgt in targets.items():
+        res = tracker.track(None, tgt, torch.eye(4), lambda n: torch.zeros(n, 2))
+        assert res.ok
+        steps[name] = se3_log(res.pose[None].double())[0].abs()
+    torch.testing.assert_close(steps["random"], torch.full((6,), 1e-3).double(), rtol=1e-3,
+                               atol=0)
+    torch.testing.assert_close(steps["kp"], torch.full((6,), 3e-3).double(), rtol=1e-3, atol=0)
 
 
 def test_frontend_detects_with_depth_and_falls_back_without_texture(tiny_room):
@@ -362,6 +383,12 @@ def test_tracking_keypoints_skip_depth_edges_and_spread_over_the_grid():
     # a 2 x 2 grid: the best of each occupied cell first (3 top-left, 5 bottom-right), then 4
     assert select_tracking_keypoints(uv, depth, 2, 3, 0.05, grid=2).tolist() == [3, 5]
     assert select_tracking_keypoints(uv, depth, 3, 3, 0.05, grid=2).tolist() == [3, 5, 4]
+    # the caller's depth at the keypoints is used as given (no depth there: none qualifies)
+    from neslam.nets.keypoint_matching import sample_depth_nearest
+
+    d_uv = sample_depth_nearest(depth, uv)
+    assert select_tracking_keypoints(uv, depth, 10, 3, 0.05, uv_depth=d_uv).tolist() == [3, 4, 5]
+    assert select_tracking_keypoints(uv, depth, 10, 3, uv_depth=torch.zeros(6)).numel() == 0
     # the brute-force check of the patch rule on random detections
     g = torch.Generator().manual_seed(0)
     d = 1 + (torch.rand(60, 80, generator=g) > 0.9).float() * torch.rand(60, 80, generator=g)
