@@ -47,10 +47,8 @@ class DenseOdometryConfig:
     min_depth: float = 0.1
     max_depth: float = 4.0
     reinit_after: int = 3  # consecutive failures before the reference is replaced
-    # share of the valid pixels OpenCV uses (its default 0.07). On the synthetic room (rgbd,
-    # 320x240, frame to frame) 1.0 cuts the translation error 0.34 -> 0.07 cm and removes a
-    # 26 % overestimate of the translation; on tum_fr1_rpy_200 it changes little
-    # (0.36 -> 0.34 cm, 0.33 -> 0.37 deg)
+    # share of the valid pixels OpenCV uses (its default). The SLAM odometry prior sets 1.0
+    # except on TUM: measured at neslam.slam.config.TrackingConfig.odometry_points
     max_points_part: float = 0.07
 
     def validate(self) -> None:

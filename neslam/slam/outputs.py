@@ -130,7 +130,8 @@ def trajectory_metrics(gt_stamps, gt_poses, est_stamps, est_poses, rpe_delta: in
         "nothing_tracked": res["nothing_tracked"],
     }
     # the Sim(3) fit's scale shows a scale drift the SE(3) ATE hides inside its error: < 1
-    # means the estimate travelled farther than the camera did
+    # means the estimate spreads farther than the camera did. Noise alone also pulls it below
+    # 1 when the camera barely moves (tum_fr1_rpy_200: 0.65, GT position std 3.4 cm at most)
     sim = evaluate_trajectory(gt_stamps, gt_poses, est_stamps, est_poses, align="sim3",
                               rpe_delta=rpe_delta, rpe_unit="frames")
     out["ate_sim3_cm"] = sim["ate"]["rmse"] * 100.0
