@@ -97,6 +97,7 @@ mapping:
   lr_color: 0.05
   lr_decoder: 0.005
   lr_beta: 0.005
+  pose_lr: 0.0  # bundle adjustment of the window's keyframe poses; 0 = off
   color_weight: 0.3
   eikonal_weight: 0.1
   eikonal_points: 1024

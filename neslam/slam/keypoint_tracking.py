@@ -210,6 +210,15 @@ class KeypointFrontend:
         self.keyframe_terms.append((index, self._term(det, pose)))
         del self.keyframe_terms[:-KEYFRAME_MEMORY]
 
+    def move_frames(self, poses: dict) -> None:
+        """New camera-to-world poses ``{frame index: (4, 4)}`` of remembered frames (bundle
+        adjustment moved them)."""
+        if self.prev is not None and self.prev_index in poses:
+            self.prev.prev_pose = poses[self.prev_index].float().to(self.prev.prev_pose.device)
+        for index, term in self.keyframe_terms:
+            if index in poses:
+                term.prev_pose = poses[index].float().to(term.prev_pose.device)
+
     def reference_terms(self, det: Detections, guess: torch.Tensor, K: torch.Tensor,
                         width: int, height: int) -> list[KeypointTerm]:
         """ICP terms of the ``tracking.icp_keyframes`` remembered keyframes that see most of

@@ -6,7 +6,11 @@ One :meth:`Mapper.optimize` call runs NeSLAM's three stages (Sec. III-E):
 2. ``fine``  - mid + fine grids, fine depth loss;
 3. ``color`` - all grids + colour decoder, ``L_D^f + L_D^c + lambda_c L_c + lambda_e L_eik``.
 
-Poses are held fixed (no bundle adjustment); the geometry decoders are frozen.
+The geometry decoders are frozen. With ``mapping.pose_lr`` > 0 the colour stage also refines
+the window's keyframe poses (bundle adjustment, NICE-SLAM's BA option): the rays are built from
+the poses being optimised, and the poses descend the tracking loss of the rendered rays while
+the map descends the mapping loss. Frame 0 stays fixed, as it anchors the map. Otherwise poses
+are fixed.
 """
 
 from __future__ import annotations
@@ -20,7 +24,9 @@ from neslam.geometry import pixel_rays
 from neslam.render import sample_along_rays
 from neslam.render.losses import color_l1, depth_nll_loss, eikonal_loss
 from neslam.render.volume import composite, query_samples
+from neslam.slam.bundle_adjustment import WindowPoses
 from neslam.slam.keyframes import Keyframe
+from neslam.slam.tracker import pose_loss
 
 
 @dataclass
@@ -44,13 +50,14 @@ class RayBatch:
 
 
 def sample_window_rays(window: list[Keyframe], n: int, generator=None,
-                       current_ratio: float = 0.0) -> RayBatch:
+                       current_ratio: float = 0.0, poses: torch.Tensor | None = None) -> RayBatch:
     """``n`` rays drawn uniformly among all valid-depth pixels of the window (with replacement).
 
     Uniform over pixels, not over frames: a keyframe that saw more surface gets more rays.
     ``current_ratio`` of them are reserved for the last frame of the window (the current
     one): a camera that turns fast sees much new surface per mapping call, and a uniform
-    draw over ten keyframes leaves it a tenth of the rays.
+    draw over ten keyframes leaves it a tenth of the rays. ``poses (len(window), 4, 4)``
+    replaces the keyframes' poses (bundle adjustment: the rays then carry their gradient).
     """
     counts = torch.tensor([kf.n_valid for kf in window])
     if int(counts.sum()) == 0:
@@ -72,8 +79,9 @@ def sample_window_rays(window: list[Keyframe], n: int, generator=None,
         pix = kf.valid_idx[offset[which == k].to(kf.valid_idx.device)]
         W = kf.intrinsics.width
         uv = torch.stack([pix % W, pix // W], -1).to(kf.pose.dtype)
-        K = kf.intrinsics.matrix_tensor(device, kf.pose.dtype)
-        o, d = pixel_rays(uv[None], K, kf.pose[None])
+        pose = kf.pose if poses is None else poses[k]
+        K = kf.intrinsics.matrix_tensor(device, pose.dtype)
+        o, d = pixel_rays(uv[None], K, pose[None])
         o_all.append(o[0])
         d_all.append(d[0])
         dep.append(kf.depth.reshape(-1)[pix])
@@ -156,6 +164,8 @@ class Mapper:
         device = field.bounds.device
         self.gen_dev = torch.Generator(device=device).manual_seed(seed + 1)
         self.stats = MappingStats()
+        self.refined: list[int] = []  # frame indices whose pose the last call moved
+        self.ba = WindowPoses(cfg.mapping.pose_lr) if cfg.mapping.pose_lr > 0 else None
 
     def _optimizer(self) -> tuple[torch.optim.Adam, dict]:
         f, m = self.field, self.cfg.mapping
@@ -190,6 +200,12 @@ class Mapper:
         get the direct SDF supervision, which costs no colour decoding and no compositing,
         so it can cover more of the window per iteration than rendering does.
         """
+        loss, parts, _ = self._loss(rays, stage)
+        return loss, parts
+
+    def _loss(self, rays: RayBatch, stage: str, with_pose: bool = False):
+        """:meth:`loss`, and with ``with_pose`` (colour stage) the tracking loss of its
+        rendered rays (else None)."""
         r, m = self.cfg.render, self.cfg.mapping
         n_all = len(rays)
         sample_std = torch.clamp(rays.std, min=r.surface_std_min)
@@ -244,32 +260,58 @@ class Mapper:
                 # near-surface points: within the truncation band around the observed depth
                 band = self.field.cfg.truncation
                 u = torch.rand(k, generator=self.gen_cpu).to(rays.depth) * 2 - 1
-                x = rays_r.origins[:k] + rays_r.dirs[:k] * (rays_r.depth[:k] + band * u)[:, None]
+                # detached: the Eikonal term shapes the field, it says nothing about poses
+                x = (rays_r.origins[:k] + rays_r.dirs[:k]
+                     * (rays_r.depth[:k] + band * u)[:, None]).detach()
                 l_e = eikonal_loss(self.field, x)
                 loss = loss + m.eikonal_weight * l_e
                 parts["eikonal"] = l_e
-        return loss, {k: float(v.detach()) for k, v in parts.items()}
+        l_pose = None
+        if with_pose and stage == "color":
+            t_cfg = self.cfg.tracking
+            l_pose, _ = pose_loss(out, rays_r.depth, rays_r.color, t_cfg.color_weight,
+                                  t_cfg.min_valid_pixels)
+        return loss, {k: float(v.detach()) for k, v in parts.items()}, l_pose
 
     def optimize(self, window: list[Keyframe], iters: int) -> dict:
-        """Run ``iters`` mapping iterations on ``window``; returns the last losses."""
+        """Run ``iters`` mapping iterations on ``window``; returns the last losses.
+
+        With ``mapping.pose_lr`` > 0 the keyframes' ``pose`` attributes are replaced by their
+        refined poses (see :attr:`refined`: the frame indices moved by this call).
+        """
         m = self.cfg.mapping
         opt, lrs = self._optimizer()
         t0 = time.perf_counter()
         parts: dict = {}
+        ba = self.ba is not None and self.ba.begin(window)
+        self.refined = []
         for it in range(iters):
             stage = stage_of(it, iters, m.mid_ratio, m.fine_ratio)
             for group in opt.param_groups:
                 group["lr"] = lrs[stage].get(group["name"], 0.0)
+            # poses move only once the map has its colour stage, as in NICE-SLAM: the mid and
+            # fine stages rebuild geometry the poses would otherwise chase
+            use_ba = ba and stage == "color"
             rays = sample_window_rays(window, self.rays_per_iter(), self.gen_cpu,
-                                      m.current_ratio)
-            loss, parts = self.loss(rays, stage)
+                                      m.current_ratio, self.ba.poses() if use_ba else None)
+            loss, parts, l_pose = self._loss(rays, stage, use_ba)
             opt.zero_grad(set_to_none=True)
-            if not torch.isfinite(loss):
+            if not torch.isfinite(loss) or (use_ba and not torch.isfinite(l_pose)):
                 # A non-finite batch would poison Adam's moments: skip it.
                 parts["skipped_nonfinite"] = parts.get("skipped_nonfinite", 0) + 1
                 continue
+            if use_ba:
+                # The poses follow the tracking loss, not the mapping loss: the mapping NLL
+                # ignores residuals within the prior's S and floors the rendered variance, so
+                # on a map fitted to one view it barely changes with a 2 cm / 0.8 deg error
+                # and Adam walks the pose away instead of back (measured on the tiny room)
+                (g,) = torch.autograd.grad(l_pose, [self.ba.delta], retain_graph=True)
             loss.backward()
             opt.step()
+            if use_ba:
+                self.ba.step(g)
+        if ba:
+            self.refined = self.ba.finish()
         self.stats.seconds += time.perf_counter() - t0
         self.stats.iters += iters
         self.stats.calls += 1

@@ -65,3 +65,8 @@ class OdometryPrior:
 
     def remember(self, frame: RGBDFrame, pose: torch.Tensor) -> None:
         self.prev = (frame, pose.detach().double().cpu().numpy())
+
+    def move_frames(self, poses: dict) -> None:
+        """New poses ``{frame index: (4, 4)}`` (bundle adjustment moved them)."""
+        if self.prev is not None and self.prev[0].index in poses:
+            self.prev = (self.prev[0], poses[self.prev[0].index].double().cpu().numpy())

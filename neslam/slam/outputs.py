@@ -214,6 +214,12 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         metrics["tracking"]["keypoints"] = slam.keypoints.summary()
     metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
                           "window": cfg.window(), "prior_online_updates": st.prior_updates}
+    ba = getattr(getattr(slam, "mapper", None), "ba", None)
+    if ba is not None:
+        n = max(ba.updates, 1)
+        metrics["mapping"]["bundle_adjustment"] = {
+            "pose_lr": ba.lr, "pose_updates": ba.updates,
+            "mean_shift_cm": 100 * ba.shift_m / n, "mean_shift_deg": ba.shift_deg / n}
     mesh = trimesh.Trimesh()
     if cfg.output.mesh and slam.field is not None:
         try:

@@ -61,6 +61,9 @@ class RunState:
     queued: int = 0  # mapping jobs submitted
     mapped: int = 0  # mapping jobs finished
     prior_updates: int = 0  # online steps of the depth completion net
+    position: dict = field(default_factory=dict)  # frame index -> its place in poses
+    # bundle adjustment: {frame index: refined pose} from the mapper, not yet applied
+    refined: dict = field(default_factory=dict)
 
 
 class NeSLAM:
@@ -144,6 +147,11 @@ class NeSLAM:
             kfs = list(self.state.keyframes)
         window = select_window(kfs, kf, self.cfg.window(), self._gen_kf)
         self.mapper.optimize(window, m.first_iters if first else m.iters)
+        if self.mapper.refined:
+            moved = set(self.mapper.refined)
+            with self._lock:
+                self.state.refined.update({k.index: k.pose.detach().double().cpu()
+                                           for k in window if k.index in moved})
         if self.cfg.mode == "parallel":
             snap = copy.deepcopy(self.field)
             with self._lock:
@@ -218,6 +226,7 @@ class NeSLAM:
                                           cfg.tracking.odometry_points)
         t_start = time.perf_counter()
         self._frames(dataset, gt)
+        self._apply_refined()
         wall = time.perf_counter() - t_start
         self._write_trajectory()
         summary = self._finish(dataset, gt, wall)
@@ -231,6 +240,7 @@ class NeSLAM:
         bar = tqdm(range(len(dataset)), desc="neslam run", unit="frame", dynamic_ncols=True)
         try:
             for i in bar:
+                self._apply_refined()
                 frame = dataset[i]
                 pose = self._frame_pose(frame, gt, i)
                 if pose is None:
@@ -261,6 +271,7 @@ class NeSLAM:
                 if self.odometry is not None:
                     self.odometry.remember(frame, pose)
                 st.stamps.append(float(frame.timestamp))
+                st.position[frame.index] = len(st.poses)
                 st.poses.append(pose.double().cpu())
                 st.indices.append(i)
                 n_kf = len(st.keyframes)
@@ -289,6 +300,38 @@ class NeSLAM:
             bar.close()
         if worker_error:
             raise worker_error[0]
+
+    def _apply_refined(self) -> None:
+        """Hand the mapper's refined keyframe poses to the trajectory and to what tracking
+        remembers of those frames (the next guess, the ICP references), in the tracking
+        thread, so that it never sees them change mid-frame."""
+        with self._lock:
+            refined, self.state.refined = self.state.refined, {}
+        if not refined:
+            return
+        from neslam.geometry import pose_inverse
+
+        st = self.state
+        with self._lock:
+            kf_index = {kf.index for kf in st.keyframes}
+        moved = {}
+        for index, T in sorted(refined.items()):
+            p = st.position.get(index)
+            if p is None:
+                continue
+            # the frames tracked after a keyframe, up to the next one, move with it (ORB-SLAM
+            # keeps them relative to their reference keyframe): otherwise every refined
+            # keyframe leaves a step in the trajectory
+            C = T @ pose_inverse(st.poses[p])
+            st.poses[p] = moved[index] = T
+            for q in range(p + 1, len(st.poses)):
+                if st.indices[q] in kf_index:
+                    break
+                st.poses[q] = moved[st.indices[q]] = orthonormalize(C @ st.poses[q])
+        if self.keypoints is not None:
+            self.keypoints.move_frames(moved)
+        if self.odometry is not None:
+            self.odometry.move_frames(moved)
 
     def _frame_pose(self, frame: RGBDFrame, gt: np.ndarray, i: int) -> torch.Tensor | None:
         if self.cfg.mapping_only:

@@ -125,6 +125,32 @@ def gather(img: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     return img[v, u]
 
 
+def depth_inliers(out: dict, D: torch.Tensor, min_valid: int) -> torch.Tensor | None:
+    """Rays ``(N,)`` with valid depth ``D`` and no gross residual against the rendered
+    ``out["depth"]``, or None when fewer than ``min_valid`` have depth."""
+    valid = D > 0
+    if int(valid.sum()) < min_valid:
+        return None
+    # NICE-SLAM's outlier rejection: residuals far above the median are occlusions or
+    # unmapped surface, not pose error.
+    res = (out["depth"].detach() - D).abs()
+    return valid & (res < 10 * res[valid].median() + 1e-6)
+
+
+def pose_loss(out: dict, D: torch.Tensor, C: torch.Tensor, color_weight: float,
+              min_valid: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """NICE-SLAM's pose loss ``L_D_v + lambda_1 L_c`` of rendered rays ``out`` against depth
+    ``D (N,)`` and colour ``C (N, 3)``, and the depth inliers it used (None: colour only)."""
+    loss = color_weight * color_l1(out["color"], C)
+    keep = depth_inliers(out, D, min_valid)
+    if keep is not None:
+        loss = loss + uncertainty_depth_loss(
+            D[keep], out["depth_coarse"][keep], out["var_coarse"][keep],
+            out["depth"][keep], out["var"][keep],
+        )
+    return loss, keep
+
+
 class Tracker:
     """Per-frame pose optimisation; ``cfg`` is the whole :class:`SLAMConfig`."""
 
@@ -149,16 +175,6 @@ class Tracker:
                               generator=self.gen_dev, perturb=True)
         return render_rays(field, o[0], d[0], t, "color"), D
 
-    def _inliers(self, out: dict, D: torch.Tensor) -> torch.Tensor | None:
-        """Valid-depth pixels without gross residuals, or None when too few have depth."""
-        valid = D > 0
-        if int(valid.sum()) < self.cfg.tracking.min_valid_pixels:
-            return None
-        # NICE-SLAM's outlier rejection: residuals far above the median are occlusions or
-        # unmapped surface, not pose error.
-        res = (out["depth"].detach() - D).abs()
-        return valid & (res < 10 * res[valid].median() + 1e-6)
-
     def loss(self, field, target: TrackTarget, uv: torch.Tensor, T_wc: torch.Tensor):
         """Tracking loss ``()`` of pose ``T_wc (4, 4)`` on pixels ``uv (N, 2)``.
 
@@ -168,13 +184,8 @@ class Tracker:
         t_cfg = self.cfg.tracking
         out, D = self._render(field, target, uv, T_wc)
         C = gather(target.color, uv)
-        loss = t_cfg.color_weight * color_l1(out["color"], C)
-        keep = self._inliers(out, D)
+        loss, keep = pose_loss(out, D, C, t_cfg.color_weight, t_cfg.min_valid_pixels)
         if keep is not None:
-            loss = loss + uncertainty_depth_loss(
-                D[keep], out["depth_coarse"][keep], out["var_coarse"][keep],
-                out["depth"][keep], out["var"][keep],
-            )
             if target.keypoints is not None and t_cfg.depth_weight > 0:
                 loss = loss + t_cfg.depth_weight * (out["depth"][keep] - D[keep]).abs().mean()
         if t_cfg.icp_weight > 0:

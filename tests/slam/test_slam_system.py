@@ -170,3 +170,59 @@ def test_trajectory_metrics_report_the_scale_drift_of_an_estimate():
     assert m["ate_sim3_cm"] < 1e-6 < m["ate_rmse_cm"]
     same = trajectory_metrics(stamps, gt, stamps, gt)
     assert same["sim3_scale"] == pytest.approx(1.0) and same["ate_sim3_cm"] < 1e-6
+
+
+def test_bundle_adjusted_poses_reach_the_trajectory(tiny_room, fast_cfg, tmp_path):
+    ds = open_dataset(tiny_room)
+    slam = NeSLAM(fast_cfg("mapping.pose_lr=0.002", "output.n_renders=0", "output.mesh=false"))
+    m = slam.run(ds, tmp_path / "ba")
+    ba = m["mapping"]["bundle_adjustment"]
+    assert ba["pose_updates"] > 0 and ba["mean_shift_cm"] > 0
+    _, traj = read_tum_trajectory(tmp_path / "ba" / "trajectory.txt")
+    st = slam.state
+    for kf in st.keyframes:  # the file holds each keyframe's final, refined pose
+        np.testing.assert_allclose(traj[st.position[kf.index]], kf.pose.double().numpy(),
+                                   atol=1e-5)
+    assert np.allclose(traj[0], ds[0].pose, atol=1e-5)  # frame 0 anchors the map
+
+
+def test_bundle_adjustment_in_parallel_mode(tiny_room, fast_cfg, tmp_path):
+    ds = open_dataset(tiny_room, max_frames=6)
+    slam = NeSLAM(fast_cfg("mode=parallel", "mapping.pose_lr=0.002", "output.n_renders=0",
+                           "output.mesh=false"))
+    m = slam.run(ds, tmp_path / "par")
+    _, traj = read_tum_trajectory(tmp_path / "par" / "trajectory.txt")
+    assert len(traj) == 6 and np.isfinite(traj).all()
+    assert m["mapping"]["bundle_adjustment"]["pose_updates"] > 0
+    for kf in slam.state.keyframes:  # applied by the tracking thread, the last ones at the end
+        np.testing.assert_allclose(traj[slam.state.position[kf.index]],
+                                   kf.pose.double().numpy(), atol=1e-5)
+
+
+def test_frames_after_a_refined_keyframe_move_with_it(fast_cfg):
+    import threading
+    from types import SimpleNamespace
+
+    import torch
+
+    from neslam.geometry import pose_inverse, se3_exp
+    from neslam.slam.system import RunState
+
+    slam = NeSLAM(fast_cfg())
+    slam._lock = threading.Lock()
+    poses = [se3_exp(torch.tensor([[0.01 * i, 0.0, 0.002 * i, 0.0, 0.03 * i, 0.0]]).double())[0]
+             for i in range(6)]
+    st = slam.state = RunState(poses=list(poses), indices=list(range(6)),
+                               position={i: i for i in range(6)})
+    st.keyframes = [SimpleNamespace(index=0), SimpleNamespace(index=3)]
+    new0 = poses[0] @ se3_exp(torch.tensor([[0.0, 0.02, 0.0, 0.05, 0.0, 0.0]]).double())[0]
+    st.refined = {0: new0}
+    slam._apply_refined()
+    C = new0 @ pose_inverse(poses[0])
+    for i in (1, 2):  # tracked from keyframe 0: moved with it, their relative pose kept
+        torch.testing.assert_close(pose_inverse(st.poses[0]) @ st.poses[i],
+                                   pose_inverse(poses[0]) @ poses[i])
+        torch.testing.assert_close(st.poses[i], C @ poses[i])
+    for i in (3, 4, 5):  # keyframe 3 and what follows it stay
+        assert torch.equal(st.poses[i], poses[i])
+    assert st.refined == {}
