@@ -222,12 +222,12 @@ class MappingConfig:
     lr_beta: float = 0.005
     # bundle adjustment: Adam lr on the window's keyframe poses (right se(3) increments, as
     # tracking's, Adam moments kept per keyframe across calls) in the colour stage; frame 0
-    # stays fixed. 0 = poses fixed: off in every preset. At 5e-4, seed 0: tum_fr1_rpy_200
-    # random pixels 3.64 -> 3.09 cm (RPE-30 rotation 3.10 -> 2.67 deg), keypoints 2.65 -> 2.64
-    # cm but 2.22 -> 2.47 deg (1e-3: 2.64 / 2.34); synthetic room keypoints 0.99 -> 1.19 cm.
-    # Mapping iterations ~10-25 % slower. A fresh Adam per call (its first steps are lr x sign
-    # whatever the noise) scored 3.02 / 2.77 cm (random / keypoints) on TUM, 2.01 / 1.08 on the
-    # synthetic room
+    # stays fixed, mapping-only runs keep their GT poses. 0 = off, in every preset. At 5e-4,
+    # seed 0: tum_fr1_rpy_200 random pixels 3.64 -> 3.09 cm (RPE-30 rotation 3.10 -> 2.67
+    # deg), keypoints 2.65 -> 2.64 cm but 2.22 -> 2.47 deg (1e-3: 2.64 / 2.34); synthetic room
+    # keypoints 0.99 -> 1.19 cm. Mapping iterations ~10-25 % slower. A fresh Adam per call (its
+    # first steps are lr x sign whatever the noise) scored 3.02 / 2.77 cm (random / keypoints)
+    # on TUM, 2.01 / 1.08 on the synthetic room
     pose_lr: float = 0.0
     color_weight: float = 0.3  # lambda_c
     eikonal_weight: float = 0.1  # lambda_e

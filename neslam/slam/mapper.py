@@ -165,7 +165,9 @@ class Mapper:
         self.gen_dev = torch.Generator(device=device).manual_seed(seed + 1)
         self.stats = MappingStats()
         self.refined: list[int] = []  # frame indices whose pose the last call moved
-        self.ba = WindowPoses(cfg.mapping.pose_lr) if cfg.mapping.pose_lr > 0 else None
+        # mapping-only runs map at the ground-truth poses: nothing to adjust
+        self.ba = (WindowPoses(cfg.mapping.pose_lr)
+                   if cfg.mapping.pose_lr > 0 and not cfg.mapping_only else None)
 
     def _optimizer(self) -> tuple[torch.optim.Adam, dict]:
         f, m = self.field, self.cfg.mapping

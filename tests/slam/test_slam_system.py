@@ -115,9 +115,12 @@ def test_empty_depth_frame_is_skipped_and_logged(tiny_room, fast_cfg, tmp_path):
 
 def test_mapping_only_uses_gt_and_needs_it(tiny_room, fast_cfg, tmp_path):
     ds = open_dataset(tiny_room, max_frames=4)
-    m = NeSLAM(fast_cfg("mapping_only=true", "output.n_renders=0")).run(ds, tmp_path / "m")
+    # bundle adjustment asked for: the ground-truth poses still stay as they are
+    m = NeSLAM(fast_cfg("mapping_only=true", "output.n_renders=0", "mapping.pose_lr=0.01")).run(
+        ds, tmp_path / "m")
     _, poses = read_tum_trajectory(tmp_path / "m" / "trajectory.txt")
     np.testing.assert_allclose(poses, ds.gt_poses(), atol=1e-6)
+    assert "bundle_adjustment" not in m["mapping"]
     assert m["trajectory"]["ate_rmse_cm"] < 1e-3
     with pytest.raises(DataError, match="ground-truth"):
         NeSLAM(fast_cfg("mapping_only=true")).run(Edited(ds, no_gt=True), tmp_path / "x")
