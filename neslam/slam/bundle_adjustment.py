@@ -39,8 +39,7 @@ class WindowPoses:
     """The poses of a run's keyframes under bundle adjustment, one window at a time.
 
     ``begin(window)`` -> ``poses()`` (in the rays) -> ``step(grad)`` per iteration ->
-    ``finish()``, which writes the refined poses into the keyframes and returns their frame
-    indices.
+    ``finish()``, which writes the refined poses into the keyframes and returns them.
     """
 
     def __init__(self, lr: float):
@@ -82,13 +81,14 @@ class WindowPoses:
         grad = torch.where(self._free[:, None], grad, torch.zeros_like(grad))
         self._param.delta -= adam_step(self._state, grad, self.lr)
 
-    def finish(self) -> list[int]:
-        """Write the refined poses into the keyframes; the frame indices that moved."""
+    def finish(self) -> dict:
+        """Write the refined poses into the keyframes; ``{frame index: pose (4, 4)}`` of
+        those that moved."""
         if not self._window:
-            return []
+            return {}
         with torch.no_grad():
             new = orthonormalize(self._param())
-        moved = []
+        moved = {}
         for b, (kf, T) in enumerate(zip(self._window, new)):
             self._moments[kf.index] = (self._state[0][b], self._state[1][b],
                                        float(self._state[2][b]))
@@ -96,8 +96,7 @@ class WindowPoses:
                 continue
             T = T.to(kf.pose.dtype)
             dt, dr = pose_distance(kf.pose.double(), T.double())
-            kf.pose = T
-            moved.append(kf.index)
+            kf.pose = moved[kf.index] = T
             self.updates += 1
             self.shift_m += dt
             self.shift_deg += dr

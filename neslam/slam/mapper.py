@@ -164,7 +164,7 @@ class Mapper:
         device = field.bounds.device
         self.gen_dev = torch.Generator(device=device).manual_seed(seed + 1)
         self.stats = MappingStats()
-        self.refined: list[int] = []  # frame indices whose pose the last call moved
+        self.refined: dict = {}  # {frame index: pose (4, 4)} the last call moved
         # mapping-only runs map at the ground-truth poses: nothing to adjust
         self.ba = (WindowPoses(cfg.mapping.pose_lr)
                    if cfg.mapping.pose_lr > 0 and not cfg.mapping_only else None)
@@ -279,14 +279,14 @@ class Mapper:
         """Run ``iters`` mapping iterations on ``window``; returns the last losses.
 
         With ``mapping.pose_lr`` > 0 the keyframes' ``pose`` attributes are replaced by their
-        refined poses (see :attr:`refined`: the frame indices moved by this call).
+        refined poses (also in :attr:`refined`, by frame index).
         """
         m = self.cfg.mapping
         opt, lrs = self._optimizer()
         t0 = time.perf_counter()
         parts: dict = {}
         ba = self.ba is not None and self.ba.begin(window)
-        self.refined = []
+        self.refined = {}
         for it in range(iters):
             stage = stage_of(it, iters, m.mid_ratio, m.fine_ratio)
             for group in opt.param_groups:

@@ -148,10 +148,9 @@ class NeSLAM:
         window = select_window(kfs, kf, self.cfg.window(), self._gen_kf)
         self.mapper.optimize(window, m.first_iters if first else m.iters)
         if self.mapper.refined:
-            moved = set(self.mapper.refined)
             with self._lock:
-                self.state.refined.update({k.index: k.pose.detach().double().cpu()
-                                           for k in window if k.index in moved})
+                self.state.refined.update({i: T.detach().double().cpu()
+                                           for i, T in self.mapper.refined.items()})
         if self.cfg.mode == "parallel":
             snap = copy.deepcopy(self.field)
             with self._lock:
@@ -305,15 +304,14 @@ class NeSLAM:
         """Hand the mapper's refined keyframe poses to the trajectory and to what tracking
         remembers of those frames (the next guess, the ICP references), in the tracking
         thread, so that it never sees them change mid-frame."""
+        st = self.state
         with self._lock:
-            refined, self.state.refined = self.state.refined, {}
+            refined, st.refined = st.refined, {}
+            kf_index = {kf.index for kf in st.keyframes} if refined else set()
         if not refined:
             return
         from neslam.geometry import pose_inverse
 
-        st = self.state
-        with self._lock:
-            kf_index = {kf.index for kf in st.keyframes}
         moved = {}
         for index, T in sorted(refined.items()):
             p = st.position.get(index)

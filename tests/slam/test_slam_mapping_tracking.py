@@ -290,7 +290,8 @@ def test_bundle_adjustment_pulls_a_moved_keyframe_back(fitted):
     # both frames see the same images: the map fitted to frame 0 pulls frame 1 towards it
     assert t1 < 0.7 * t0 and r1 < 0.7 * r0, (t0, t1, r0, r1)
     assert torch.equal(kf0.pose, gt)  # frame 0 anchors the map and never moves
-    assert mapper.refined == [1] and mapper.ba.updates == 1
+    assert list(mapper.refined) == [1] and mapper.ba.updates == 1
+    assert torch.equal(mapper.refined[1], kf1.pose)
     assert mapper.ba.shift_m > 0 and mapper.ba.shift_deg > 0
 
 
@@ -303,7 +304,7 @@ def test_without_pose_lr_mapping_leaves_poses_and_rays_alone(fitted):
     start = kf1.pose.clone()
     mapper = Mapper(copy.deepcopy(fitted["field"]), cfg, 0)
     mapper.optimize([kf0, kf1], 4)
-    assert torch.equal(kf1.pose, start) and mapper.refined == []
+    assert torch.equal(kf1.pose, start) and mapper.refined == {}
     # the poses argument builds the same rays as the keyframes' own poses
     poses = torch.stack([kf0.pose, kf1.pose])
     a = sample_window_rays([kf0, kf1], 64, torch.Generator().manual_seed(3))
