@@ -22,6 +22,9 @@ datasets:
 methods:
   - {name: "random pixels", type: neslam, set: ["tracking.selector=random", "output.mesh=false"]}
   - {name: "keypoints", type: neslam, set: ["tracking.selector=keypoints", "output.mesh=false"]}
+  # the synthetic preset's keypoint frames take Gauss-Newton steps; the same with Adam's
+  - {name: "keypoints, Adam", type: neslam,
+     set: ["tracking.selector=keypoints", "tracking.keypoint_solver=adam", "output.mesh=false"]}
   - {name: "w/o refinement", type: neslam,
      set: ["tracking.selector=keypoints", "refine.enabled=false", "output.mesh=false"]}
   - {name: "w/o patch-wise loss", type: neslam,

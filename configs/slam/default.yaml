@@ -45,6 +45,11 @@ tracking:
   motion_prior: velocity
   odometry_points: 1.0
   average_iters: 0
+  keypoint_solver: adam
+  gn_iters: 3
+  gn_damping: 3.0
+  gn_max_step_m: 0.02
+  gn_max_step_deg: 1.0
   selector: random
   keypoint_lr_scale: 1.0
   n_keypoints: 32

@@ -18,6 +18,7 @@ from neslam.geometry.camera import (
     ray_directions,
     undistort_maps,
 )
+from neslam.geometry.jacobians import projection_pose_jacobian, ray_pose_jacobian, skew
 from neslam.geometry.pose import (
     PoseParameter,
     compose,
@@ -63,8 +64,9 @@ __all__ = [
     "make_pose",
     "matrix_to_quat_xyzw", "matrix_to_tum", "orthonormalize", "pixel_grid", "pixel_rays",
     "pose_inverse",
-    "preset", "project", "quat_xyzw_to_matrix", "ray_directions", "relative_pose",
-    "render_mesh_depth", "reproject_depth", "se3_exp", "se3_log", "similarity_matrix",
+    "preset", "project", "projection_pose_jacobian", "quat_xyzw_to_matrix",
+    "ray_directions", "ray_pose_jacobian", "relative_pose",
+    "render_mesh_depth", "reproject_depth", "se3_exp", "se3_log", "similarity_matrix", "skew",
     "so3_exp", "so3_log", "splat_depth", "transform_points", "tum_to_matrix", "umeyama",
     "undistort_maps", "unproject", "warp_frame_depth", "warp_homography", "world_to_pixels",
 ]

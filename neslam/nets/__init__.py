@@ -24,6 +24,7 @@ _EXPORTS: dict[str, str] = {
     "field_render_fn": "neslam.nets.keypoint_refiner",
     "textured_plane_renderer": "neslam.nets.keypoint_refiner",
     "keypoint_icp_loss": "neslam.nets.keypoint_matching",
+    "keypoint_icp_pairs": "neslam.nets.keypoint_matching",
     "mutual_nn_match": "neslam.nets.keypoint_matching",
     "homographic_adaptation": "neslam.nets.homographies",
     "sample_homography": "neslam.nets.homographies",

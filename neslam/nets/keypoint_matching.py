@@ -3,7 +3,8 @@
 ``keypoint_icp_loss`` is L_ICP (paper Sec. III-E): previous-frame keypoints are lifted with
 the previous depth, moved by the current pose estimate, projected into the current frame
 and compared in pixels (L1) with their matched current keypoints. It is differentiable
-w.r.t. ``T_cur_prev`` through :mod:`neslam.geometry`.
+w.r.t. ``T_cur_prev`` through :mod:`neslam.geometry`. ``keypoint_icp_pairs`` hands out the
+pairs it keeps, for solvers that need the residuals themselves (Gauss-Newton tracking).
 """
 
 from __future__ import annotations
@@ -110,7 +111,7 @@ def match_projections(
     return j, ok
 
 
-def keypoint_icp_loss(
+def keypoint_icp_pairs(
     kp_prev_uv: torch.Tensor,
     depth_prev: torch.Tensor,
     kp_cur_uv: torch.Tensor,
@@ -124,7 +125,7 @@ def keypoint_icp_loss(
     radius: float | None = None,
     trim: float | None = None,
 ) -> torch.Tensor:
-    """Mean L1 pixel error of matched keypoints after reprojection (the paper's L_ICP).
+    """Matched keypoint pairs of L_ICP: previous keypoints moved into the current camera.
 
     Args:
         kp_prev_uv: ``(N, 2)`` previous-frame keypoints.
@@ -148,7 +149,8 @@ def keypoint_icp_loss(
             dominate, pulling the pose in random directions.
 
     Returns:
-        scalar loss in pixels (0 with no valid pair, still attached to the graph).
+        the kept pairs: their points in the current camera ``(P, 3)`` (differentiable
+        w.r.t. ``T_cur_prev``) and the matched current keypoints ``(P, 2)``.
     """
     if kp_prev_uv.dim() != 2 or kp_prev_uv.shape[-1] != 2:
         raise ShapeError(f"kp_prev_uv must be (N, 2), got {tuple(kp_prev_uv.shape)}")
@@ -165,25 +167,44 @@ def keypoint_icp_loss(
     else:
         raise ShapeError(f"depth_prev must be (H, W) or (N,), got {tuple(depth_prev.shape)}")
     T = T_cur_prev[0] if T_cur_prev.dim() == 3 else T_cur_prev
+    none = (torch.zeros(0, 3, dtype=dtype, device=T.device) + T.sum() * 0.0,
+            torch.zeros(0, 2, dtype=dtype, device=T.device))
     if match_idx is None:
-        proj, ok = project_keypoints(kp_prev_uv, d, T, K)
         if kp_cur_uv.shape[0] == 0:
-            return T.sum() * 0.0
+            return none
+        pts = transform_points(T, unproject(kp_prev_uv, d[:, None], K))
+        ok = (d > 0) & (pts[:, 2] > 1e-3)
         # correspondence search is not differentiated: the pose moves the projections only
-        j, found = match_projections(proj.detach(), kp_cur_uv, desc_prev, desc_cur, radius,
-                                     min_similarity)
+        j, found = match_projections(project(pts, K).detach(), kp_cur_uv, desc_prev,
+                                     desc_cur, radius, min_similarity)
         ok = ok & found
     else:
         i, j = match_idx[:, 0].long(), match_idx[:, 1].long()
-        proj, ok = project_keypoints(kp_prev_uv[i], d[i], T, K)
+        pts = transform_points(T, unproject(kp_prev_uv[i], d[i, None], K))
+        ok = (d[i] > 0) & (pts[:, 2] > 1e-3)
     target = kp_cur_uv[j]
-    err = (proj - target).abs().sum(-1)
+    err = (project(pts, K).detach() - target).abs().sum(-1)
     if max_px is not None:
-        ok = ok & (err.detach() <= max_px)
+        ok = ok & (err <= max_px)
     if not bool(ok.any()):
-        return T.sum() * 0.0
-    err = err[ok]
-    if trim is not None and err.numel() > 1:
-        keep = max(1, int(round(trim * err.numel())))
-        err = torch.topk(err, keep, largest=False).values
-    return err.mean()
+        return none
+    idx = torch.nonzero(ok, as_tuple=False)[:, 0]
+    if trim is not None and idx.numel() > 1:
+        keep = max(1, int(round(trim * idx.numel())))
+        idx = idx[torch.topk(err[idx], keep, largest=False).indices]
+    return pts[idx], target[idx]
+
+
+def keypoint_icp_loss(kp_prev_uv: torch.Tensor, depth_prev: torch.Tensor,
+                      kp_cur_uv: torch.Tensor, T_cur_prev: torch.Tensor, K: torch.Tensor,
+                      match_idx: torch.Tensor | None = None, **kw) -> torch.Tensor:
+    """Mean L1 pixel error of matched keypoints after reprojection (the paper's L_ICP).
+
+    Arguments as :func:`keypoint_icp_pairs`. Returns a scalar in pixels (0 with no valid
+    pair, still attached to the graph).
+    """
+    pts, target = keypoint_icp_pairs(kp_prev_uv, depth_prev, kp_cur_uv, T_cur_prev, K,
+                                     match_idx, **kw)
+    if pts.shape[0] == 0:
+        return pts.sum() * 0.0
+    return (project(pts, K.to(pts)) - target).abs().sum(-1).mean()

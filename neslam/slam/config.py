@@ -98,6 +98,27 @@ class TrackingConfig:
     # the pose kept is the mean (in the tangent space of the start pose) of the last
     # average_iters iterates; 0 = the last iterate
     average_iters: int = 0
+    # how frames tracked with keypoints optimise their pose: "adam" (NICE-SLAM: `iters`
+    # steps at `lr`) or "gauss_newton" (`gn_iters` IRLS Gauss-Newton steps on the same loss,
+    # Levenberg-Marquardt damping `gn_damping`, each step clipped to gn_max_step_m /
+    # gn_max_step_deg; neslam.slam.gauss_newton). Random pixels always use Adam: redrawn
+    # every step, they give each GN step a different sample to fit exactly (on GT maps,
+    # damping 0.1: 1.47 cm from the GT start against Adam's 0.31). Three GN steps cost
+    # about as much as eight Adam steps. Measured before the Huber fix of
+    # NormalEquations.add_l1 (plain L1 gradients, which chatter near the minimum): on maps
+    # built with GT poses (benchmarks/tracking_on_maps.py, tum_fr1_rpy_200, 26 frames)
+    # keypoint tracking from the GT pose ended 0.17 / 0.29 cm from it at damping 3 / 1 (Adam:
+    # 0.48), from the odometry prior (0.32 cm) at 0.34 / 0.38 cm (Adam: 0.54); full runs
+    # (keypoints, seed 0) had a smaller frame-to-frame error (0.25 / 0.33 / 0.22 cm RMS per
+    # camera axis, Adam 0.28 / 0.32 / 0.35) but a constant drift (-0.04 / +0.04 cm per frame
+    # in camera x / y) and a worse ATE: 3.63 / 3.44 cm (Adam 2.65); the synthetic room gained
+    # (0.99 -> 0.80 / 0.96 cm). With the fix, the synthetic room (seeds 0 / 1) scores 0.74 /
+    # 0.75 cm (Adam 0.99 / 1.18), so its preset uses it; TUM stays on Adam.
+    keypoint_solver: str = "adam"
+    gn_iters: int = 3
+    gn_damping: float = 3.0
+    gn_max_step_m: float = 0.02
+    gn_max_step_deg: float = 1.0
     # where each frame's optimisation starts: "velocity" (constant-velocity model) or
     # "odometry" (OpenCV dense RGB-D odometry from the previous frame, checked against the
     # velocity guess with the jump limits above; neslam.slam.motion_prior)
@@ -355,6 +376,11 @@ class SLAMConfig:
         _check_choice("tracking.selector", t.selector, ("random", "keypoints"))
         _check_range("tracking.keypoint_lr_scale", t.keypoint_lr_scale, 0, 100, lo_open=True)
         _check_range("tracking.average_iters", t.average_iters, 0, t.iters)
+        _check_choice("tracking.keypoint_solver", t.keypoint_solver, ("adam", "gauss_newton"))
+        _check_range("tracking.gn_iters", t.gn_iters, 0, 1000)
+        _check_range("tracking.gn_damping", t.gn_damping, 0, 1e6)
+        _check_range("tracking.gn_max_step_m", t.gn_max_step_m, 0, 10, lo_open=True)
+        _check_range("tracking.gn_max_step_deg", t.gn_max_step_deg, 0, 180, lo_open=True)
         _check_choice("tracking.motion_prior", t.motion_prior, ("velocity", "odometry"))
         _check_range("tracking.odometry_points", t.odometry_points, 0, 1, lo_open=True)
         _check_range("tracking.n_keypoints", t.n_keypoints, 1, 100_000)

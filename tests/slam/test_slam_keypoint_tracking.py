@@ -419,3 +419,16 @@ def test_keypoint_fit_starts_tracking_only_without_an_odometry_guess(tiny_room, 
     assert bool(calls) == want_calls
     if prior == "odometry":
         assert not metrics["tracking"]["odometry_failed_frames"]
+
+
+def test_icp_pairs_are_the_kept_pairs_in_the_current_camera():
+    from neslam.geometry import unproject
+    from neslam.nets.keypoint_matching import keypoint_icp_pairs
+
+    prev = torch.tensor([[10.0, 10.0], [30.0, 10.0], [50.0, 10.0], [70.0, 10.0]])
+    cur = prev + torch.tensor([[1.0, 0], [2.0, 0], [3.0, 0], [9.0, 0]])
+    pts, tgt = keypoint_icp_pairs(prev, torch.full((4,), 2.0), cur, torch.eye(4), K, trim=0.5)
+    assert torch.allclose(pts, unproject(prev[:2], torch.full((2, 1), 2.0), K))
+    assert torch.equal(tgt, cur[:2])
+    none = keypoint_icp_pairs(prev, torch.zeros(4), cur, torch.eye(4), K)
+    assert none[0].shape == (0, 3) and none[1].shape == (0, 2)
