@@ -257,12 +257,13 @@ class Degraded:
         return self.base.gt_poses()[self.keep]
 
 
+@pytest.mark.parametrize("solver", ["adam", "gauss_newton"])
 def test_textureless_and_dropped_frames_fall_back_and_keep_running(tiny_room, fast_cfg,
-                                                                   tmp_path):
+                                                                   tmp_path, solver):
     ds = Degraded(open_dataset(tiny_room, max_frames=7), flat=4, drop=2)
     cfg = fast_cfg("tracking.selector=keypoints", "tracking.n_keypoints=16",
                    "tracking.min_keypoints=4", "refine.enabled=false", "output.mesh=false",
-                   "output.n_renders=0")
+                   "output.n_renders=0", f"tracking.keypoint_solver={solver}")
     m = NeSLAM(cfg).run(ds, tmp_path / "r")
     _, poses = read_tum_trajectory(tmp_path / "r" / "trajectory.txt")
     assert len(poses) == len(ds) and np.isfinite(poses).all()
