@@ -95,6 +95,29 @@ def test_tracking_recovers_small_perturbation(fitted):
     assert t_med < 0.8 and r_med < 0.65, ratios
 
 
+@pytest.mark.parametrize("color_weight", [0.0, 0.15])
+def test_color_weight_zero_tracks_on_depth_alone(fitted, color_weight):
+    """The TUM preset turns the colour term off: the frame's colours must then have no
+    say in the pose, and with the term on they must."""
+    import copy
+
+    cfg, kf = copy.deepcopy(fitted["cfg"]), fitted["kf"]
+    cfg.tracking.iters, cfg.tracking.color_weight = 10, color_weight
+    start = perturb_pose(kf.pose, [0.01, -0.01, 0.005, 0.005, -0.01, 0.005])
+    valid = torch.nonzero(kf.depth > 0)[:, [1, 0]].float()
+    noise = torch.rand(kf.color.shape, generator=torch.Generator().manual_seed(4))
+    poses = []
+    for color in (kf.color, noise):
+        target = TrackTarget(color, kf.depth, kf.std, kf.intrinsics.matrix_tensor())
+        gen = torch.Generator().manual_seed(0)
+        res = Tracker(cfg, lr=1e-3, seed=0).track(
+            fitted["field"], target, start,
+            lambda n, gen=gen: valid[torch.randint(len(valid), (n,), generator=gen)])
+        assert res.ok, res.reason
+        poses.append(res.pose)
+    assert torch.equal(poses[0], poses[1]) == (color_weight == 0)
+
+
 def test_nan_loss_falls_back_to_motion_model(fitted, monkeypatch):
     cfg, kf = fitted["cfg"], fitted["kf"]
     tracker = Tracker(cfg, lr=3e-3, seed=0)
