@@ -113,7 +113,8 @@ class TrackingConfig:
     # camera axis, Adam 0.28 / 0.32 / 0.35) but a constant drift (-0.04 / +0.04 cm per frame
     # in camera x / y) and a worse ATE: 3.63 / 3.44 cm (Adam 2.65); the synthetic room gained
     # (0.99 -> 0.80 / 0.96 cm). With the fix, the synthetic room (seeds 0 / 1) scores 0.74 /
-    # 0.75 cm (Adam 0.99 / 1.18), so its preset uses it; TUM stays on Adam.
+    # 0.75 cm (Adam 0.99 / 1.18), so its preset uses it; TUM stays on Adam: with the fix
+    # 3.60 cm (Adam 2.65), and on the colour-free TUM preset 3.57 (Adam 2.35), seed 0.
     keypoint_solver: str = "adam"
     gn_iters: int = 3
     gn_damping: float = 3.0
