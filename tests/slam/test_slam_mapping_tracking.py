@@ -1,5 +1,6 @@
 """Mapping and tracking on a tiny synthetic room (80x60)."""
 
+import copy
 import math
 
 import pytest
@@ -99,8 +100,6 @@ def test_tracking_recovers_small_perturbation(fitted):
 def test_color_weight_zero_tracks_on_depth_alone(fitted, color_weight):
     """The TUM preset turns the colour term off: the frame's colours must then have no
     say in the pose, and with the term on they must."""
-    import copy
-
     cfg, kf = copy.deepcopy(fitted["cfg"]), fitted["kf"]
     cfg.tracking.iters, cfg.tracking.color_weight = 10, color_weight
     start = perturb_pose(kf.pose, [0.01, -0.01, 0.005, 0.005, -0.01, 0.005])
@@ -153,8 +152,6 @@ def test_constant_velocity_repeats_motion():
 def test_sdf_rays_beyond_rendered_pixels(fitted, fast_cfg):
     """``sdf_rays > n_pixels``: more rays are drawn, only ``n_pixels`` of them are rendered,
     and the SDF term sees all of them (its loss changes with the rays past the prefix)."""
-    import copy
-
     kf = fitted["kf"]
     cfg = fast_cfg("mapping.n_pixels=64", "mapping.sdf_rays=256", "mapping.sdf_weight=1")
     field = copy.deepcopy(fitted["field"])
@@ -219,8 +216,6 @@ def reference_mapping_loss(mapper, rays, stage):
 @pytest.mark.parametrize("stage", ["mid", "fine", "color"])
 def test_shared_decoding_matches_separate_render_and_sdf_terms(fitted, fast_cfg, stage,
                                                                sdf_rays):
-    import copy
-
     kf = fitted["kf"]
     cfg = fast_cfg("mapping.n_pixels=64", f"mapping.sdf_rays={sdf_rays}")
     field = copy.deepcopy(fitted["field"])
@@ -275,8 +270,6 @@ def test_average_iters_above_iters_is_refused():
 
 @pytest.mark.parametrize("lr_beta", [0.0, 0.005])
 def test_lr_beta_alone_decides_whether_beta_moves(fitted, lr_beta):
-    import copy
-
     cfg = copy.deepcopy(fitted["cfg"])
     cfg.mapping.lr_beta = lr_beta
     field = copy.deepcopy(fitted["field"])
@@ -300,8 +293,6 @@ def _ba_window(fitted, xi):
 
 
 def test_bundle_adjustment_pulls_a_moved_keyframe_back(fitted):
-    import copy
-
     cfg = copy.deepcopy(fitted["cfg"])
     cfg.mapping.pose_lr, cfg.mapping.mid_ratio, cfg.mapping.fine_ratio = 3e-3, 0.0, 0.0
     kf0, kf1 = _ba_window(fitted, [0.015, -0.01, 0.01, 0.008, -0.01, 0.006])
@@ -319,8 +310,6 @@ def test_bundle_adjustment_pulls_a_moved_keyframe_back(fitted):
 
 
 def test_without_pose_lr_mapping_leaves_poses_and_rays_alone(fitted):
-    import copy
-
     cfg = copy.deepcopy(fitted["cfg"])
     cfg.mapping.mid_ratio, cfg.mapping.fine_ratio = 0.0, 0.0
     kf0, kf1 = _ba_window(fitted, [0.015, -0.01, 0.01, 0.008, -0.01, 0.006])
