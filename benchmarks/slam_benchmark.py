@@ -47,6 +47,7 @@ COLUMNS = [
     ("ATE cm", ("trajectory", "ate_rmse_cm")),
     ("RPE30 rot deg", ("trajectory", "rpe30_rot_rmse_deg")),
     ("RPE30 trans cm", ("trajectory", "rpe30_trans_rmse_cm")),
+    ("RPE30 rot deg, all pairs", ("trajectory", "rpe30_all_pairs_rot_rmse_deg")),
     ("static ATE cm", ("trajectory", "static_ate_cm")),
     ("Acc cm", ("reconstruction", "accuracy_cm")),
     ("Comp cm", ("reconstruction", "completion_cm")),

@@ -18,7 +18,9 @@ pose would be the GT pose, which no run has.
 
 Printed and written (``results.json``, ``results.md``): per variant and start, the mean
 translation / rotation error from GT of the start pose and of the tracked pose, the mean
-camera-frame shift and the tracking seconds per frame.
+camera-frame shift and the tracking seconds per frame; ``results.json`` also keeps the rows
+behind each mean (frame, seed, errors), so frame ranges (far views, fast turns) can be told
+apart.
 
     .venv/bin/python benchmarks/tracking_on_maps.py ../shared/data/tum_fr1_rpy_200 \\
         --frames 30 --variant random=tracking.selector=random \\
@@ -114,7 +116,8 @@ def track_one(system, cfg, field, frames, gt, j, seed, start, odometry, net):
     d0 = pose_distance(T_gt, guess.double())
     d1 = pose_distance(T_gt, res.pose.double())
     shift = (torch.linalg.inv(T_gt) @ res.pose.double())[:3, 3]
-    return {"start_cm": 100 * d0[0], "start_deg": d0[1], "cm": 100 * d1[0], "deg": d1[1],
+    return {"frame": j, "seed": seed,
+            "start_cm": 100 * d0[0], "start_deg": d0[1], "cm": 100 * d1[0], "deg": d1[1],
             "shift_cm": (100 * shift).tolist(), "ok": res.ok, "seconds": res.seconds}
 
 
@@ -167,6 +170,7 @@ def main(argv=None) -> int:
     gt = dataset.gt_poses()
     net = KeypointNet.from_pretrained()
     results: dict = {}
+    per_frame: dict = {}  # the rows behind each summary, for errors per frame range
     from tqdm import tqdm
 
     jobs = [(m, f, j) for m, f in system.snapshots for j in range(m + 1, m + 1 + args.per_map)
@@ -183,6 +187,7 @@ def main(argv=None) -> int:
                     rows.append(track_one(system, cfg, field, frames, gt, j, seed, start,
                                           odometry, net))
             results[f"{name} / {start}"] = summarise(rows)
+            per_frame[f"{name} / {start}"] = rows
     lines = ["| variant / start | n | start cm / deg | tracked cm / deg | mean shift cm "
              "(cam x, y, z) | rms shift cm | failed | track s/frame |",
              "|---|---|---|---|---|---|---|---|"]
@@ -202,7 +207,7 @@ def main(argv=None) -> int:
     (out / "results.json").write_text(json.dumps(
         {"data": str(args.data), "frames": args.frames, "seeds": args.seeds,
          "overrides": args.overrides, "variants": dict(variants), "map_seconds": map_s,
-         "results": results}, indent=2))
+         "results": results, "rows": per_frame}, indent=2))
     return 0 if all(math.isfinite(s["cm"]) for s in results.values()) else 1
 
 

@@ -244,12 +244,14 @@ def static_camera_ate(gt_poses) -> float:
 
 def evaluate_trajectory(gt_stamps, gt_poses, est_stamps, est_poses, align: str = "se3",
                         max_dt: float = 0.02, rpe_delta: float = 1, rpe_unit: str = "frames",
-                        static_ratio: float = 0.1) -> dict:
+                        static_ratio: float = 0.1, rpe_all_pairs: bool = False) -> dict:
     """Associate, align and score an estimated trajectory against GT.
 
     GT poses that are NaN (missing GT, as ``RGBDDataset.gt_poses()`` gives) are dropped; a
     non-finite estimate is an error. RPE is computed on the aligned estimate, so Sim(3)
-    alignment also corrects the scale of relative motions (as ``evo_rpe -as``).
+    alignment also corrects the scale of relative motions (as ``evo_rpe -as``), on
+    consecutive pairs or, with ``rpe_all_pairs``, on every pair ``rpe_delta`` apart (as
+    ``evo_rpe --all_pairs``).
 
     Returns:
         ``dict(ate, rpe, static_ate, n_matched, n_gt, n_est, align, scale, nothing_tracked)``;
@@ -274,7 +276,8 @@ def evaluate_trajectory(gt_stamps, gt_poses, est_stamps, est_poses, align: str =
     ate_res = ate(gt_m, est_m, align=align)
     est_aligned, tf = align_trajectory(gt_m, est_m, align)
     try:
-        rpe_res = rpe(gt_m, est_aligned, rpe_delta, rpe_unit, stamps=gt_stamps[i_gt])
+        rpe_res = rpe(gt_m, est_aligned, rpe_delta, rpe_unit, stamps=gt_stamps[i_gt],
+                      all_pairs=rpe_all_pairs)
     except ShapeError:
         rpe_res = None  # too few poses for this delta; ATE is still meaningful
     static = static_camera_ate(gt_m)

@@ -175,6 +175,31 @@ def test_trajectory_metrics_report_the_scale_drift_of_an_estimate():
     assert same["sim3_scale"] == pytest.approx(1.0) and same["ate_sim3_cm"] < 1e-6
 
 
+def test_trajectory_metrics_report_rpe_on_every_pair_too():
+    from scipy.spatial.transform import Rotation
+
+    from neslam.eval.trajectory import align_trajectory, rpe
+    from neslam.slam.outputs import trajectory_metrics
+
+    rng = np.random.default_rng(1)
+    n = 100
+    gt = np.tile(np.eye(4), (n, 1, 1))
+    gt[:, :3, :3] = Rotation.from_rotvec(np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
+                                         ).as_matrix()
+    gt[:, :3, 3] = np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
+    est = gt.copy()
+    est[:, :3, :3] = est[:, :3, :3] @ Rotation.from_rotvec(
+        rng.normal(scale=0.01, size=(n, 3))).as_matrix()
+    stamps = np.arange(n) * 0.033
+    m = trajectory_metrics(stamps, gt, stamps, est, rpe_delta=30)
+    aligned, _ = align_trajectory(gt, est, "se3")
+    every = rpe(gt, aligned, 30, all_pairs=True)
+    assert every["n"] == n - 30 and m["rpe"]["n"] == 3
+    assert m["rpe30_all_pairs_rot_rmse_deg"] == pytest.approx(every["rot_rmse"])
+    assert m["rpe30_all_pairs_trans_rmse_cm"] == pytest.approx(100 * every["trans_rmse"])
+    assert m["rpe30_all_pairs_rot_rmse_deg"] != pytest.approx(m["rpe30_rot_rmse_deg"])
+
+
 def test_bundle_adjusted_poses_reach_the_trajectory(tiny_room, fast_cfg, tmp_path):
     ds = open_dataset(tiny_room)
     slam = NeSLAM(fast_cfg("mapping.pose_lr=0.002", "output.n_renders=0", "output.mesh=false"))

@@ -19,7 +19,8 @@ def test_tracking_on_maps_reports_every_variant_and_start(tiny_room, fast_overri
                    "--variant", "kp=tracking.selector=keypoints,tracking.n_keypoints=16,"
                                 "tracking.min_keypoints=4"])
     assert rc == 0
-    res = json.loads((tmp_path / "results.json").read_text())["results"]
+    saved = json.loads((tmp_path / "results.json").read_text())
+    res = saved["results"]
     assert set(res) == {"random / gt", "random / prior", "kp / gt", "kp / prior"}
     for key, s in res.items():
         assert s["n"] >= 2 and math.isfinite(s["cm"]) and math.isfinite(s["deg"])
@@ -27,3 +28,8 @@ def test_tracking_on_maps_reports_every_variant_and_start(tiny_room, fast_overri
         assert s["cm"] < 5 and s["deg"] < 5, key
     assert res["random / gt"]["start_cm"] < 1e-3 < res["random / prior"]["start_cm"]
     assert "| kp / prior |" in (tmp_path / "results.md").read_text()
+    # the rows behind each mean are kept, one per tracked frame and seed
+    for key, rows in saved["rows"].items():
+        assert len(rows) == res[key]["n"]
+        assert all(1 <= r["frame"] < 7 and r["seed"] == 0 for r in rows)
+        assert math.isclose(sum(r["cm"] for r in rows) / len(rows), res[key]["cm"])
