@@ -23,6 +23,8 @@ tracking:
   # (as ORB and OpenCV's photometric odometry do here). lambda_1 0.15 -> 0, seeds 0 / 1 / 2:
   # keypoints 2.65 / 2.76 / 2.68 -> 2.35 / 2.36 / 2.62 cm (RPE-30 rotation 2.19 deg mean;
   # 0.5 scored 2.60 cm at seed 0), random pixels 3.64 -> 3.01 cm (seed 0; 3.35 at seed 1).
+  # Seed 3: keypoints 3.22, random pixels 3.31 (seed 2: 2.82); means over seeds 0-3 at 0:
+  # keypoints 2.64 cm / 2.23 deg, random pixels 3.12 / 2.78.
   # Tuned on the sequence it is scored on: there is no held-out TUM sequence here
   color_weight: 0.0
 mapping:
