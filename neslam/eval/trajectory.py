@@ -250,12 +250,13 @@ def evaluate_trajectory(gt_stamps, gt_poses, est_stamps, est_poses, align: str =
     GT poses that are NaN (missing GT, as ``RGBDDataset.gt_poses()`` gives) are dropped; a
     non-finite estimate is an error. RPE is computed on the aligned estimate, so Sim(3)
     alignment also corrects the scale of relative motions (as ``evo_rpe -as``), on
-    consecutive pairs or, with ``rpe_all_pairs``, on every pair ``rpe_delta`` apart (as
-    ``evo_rpe --all_pairs``).
+    consecutive pairs; with ``rpe_all_pairs`` also on every pair ``rpe_delta`` apart (as
+    ``evo_rpe --all_pairs``), as ``rpe_all_pairs``.
 
     Returns:
-        ``dict(ate, rpe, static_ate, n_matched, n_gt, n_est, align, scale, nothing_tracked)``;
-        ``nothing_tracked`` is True when ATE RMSE >= (1 - static_ratio) * static_ate.
+        ``dict(ate, rpe, rpe_all_pairs, static_ate, n_matched, n_gt, n_est, align, scale,
+        nothing_tracked)`` (``rpe_all_pairs`` None unless asked); ``nothing_tracked`` is True
+        when ATE RMSE >= (1 - static_ratio) * static_ate.
     """
     gt_stamps = np.asarray(gt_stamps, dtype=np.float64).reshape(-1)
     est_stamps = np.asarray(est_stamps, dtype=np.float64).reshape(-1)
@@ -276,14 +277,16 @@ def evaluate_trajectory(gt_stamps, gt_poses, est_stamps, est_poses, align: str =
     ate_res = ate(gt_m, est_m, align=align)
     est_aligned, tf = align_trajectory(gt_m, est_m, align)
     try:
-        rpe_res = rpe(gt_m, est_aligned, rpe_delta, rpe_unit, stamps=gt_stamps[i_gt],
-                      all_pairs=rpe_all_pairs)
+        rpe_res = rpe(gt_m, est_aligned, rpe_delta, rpe_unit, stamps=gt_stamps[i_gt])
+        every = (rpe(gt_m, est_aligned, rpe_delta, rpe_unit, stamps=gt_stamps[i_gt],
+                     all_pairs=True) if rpe_all_pairs else None)
     except ShapeError:
-        rpe_res = None  # too few poses for this delta; ATE is still meaningful
+        rpe_res = every = None  # too few poses for this delta; ATE is still meaningful
     static = static_camera_ate(gt_m)
     return {
         "ate": ate_res,
         "rpe": rpe_res,
+        "rpe_all_pairs": every,
         "static_ate": static,
         "n_matched": int(len(i_gt)),
         "n_gt": int(len(gt)),

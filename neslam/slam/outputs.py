@@ -121,7 +121,7 @@ def trajectory_metrics(gt_stamps, gt_poses, est_stamps, est_poses, rpe_delta: in
     from neslam.eval.trajectory import evaluate_trajectory
 
     res = evaluate_trajectory(gt_stamps, gt_poses, est_stamps, est_poses, align="se3",
-                              rpe_delta=rpe_delta, rpe_unit="frames")
+                              rpe_delta=rpe_delta, rpe_unit="frames", rpe_all_pairs=True)
     out = {
         "ate_rmse_cm": res["ate"]["rmse"] * 100.0,
         "ate": res["ate"],
@@ -142,10 +142,9 @@ def trajectory_metrics(gt_stamps, gt_poses, est_stamps, est_poses, rpe_delta: in
         out["rpe"] = res["rpe"]
         # evo's RPE-30 takes pairs (0, 30), (30, 60), ...: six on a 200-frame sequence, so one
         # seed moves it by +-0.15 deg; every pair 30 frames apart is the steadier figure
-        every = evaluate_trajectory(gt_stamps, gt_poses, est_stamps, est_poses, align="se3",
-                                    rpe_delta=rpe_delta, rpe_unit="frames", rpe_all_pairs=True)
-        out[f"rpe{rpe_delta}_all_pairs_trans_rmse_cm"] = every["rpe"]["trans_rmse"] * 100.0
-        out[f"rpe{rpe_delta}_all_pairs_rot_rmse_deg"] = every["rpe"]["rot_rmse"]
+        every = res["rpe_all_pairs"]
+        out[f"rpe{rpe_delta}_all_pairs_trans_rmse_cm"] = every["trans_rmse"] * 100.0
+        out[f"rpe{rpe_delta}_all_pairs_rot_rmse_deg"] = every["rot_rmse"]
     return out
 
 

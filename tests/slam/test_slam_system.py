@@ -154,17 +154,22 @@ def test_odometry_motion_prior_run_falls_back_on_a_blank_frame(tiny_room, fast_c
     assert len(m["tracking"]["odometry_failed_frames"]) < 4
 
 
-def test_trajectory_metrics_report_the_scale_drift_of_an_estimate():
+def _random_walk_poses(rng, n: int) -> np.ndarray:
+    """``(n, 4, 4)`` camera-to-world poses of a random walk in rotation and translation."""
     from scipy.spatial.transform import Rotation
 
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, :3, :3] = Rotation.from_rotvec(np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
+                                            ).as_matrix()
+    poses[:, :3, 3] = np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
+    return poses
+
+
+def test_trajectory_metrics_report_the_scale_drift_of_an_estimate():
     from neslam.slam.outputs import trajectory_metrics
 
-    rng = np.random.default_rng(0)
     n = 90
-    gt = np.tile(np.eye(4), (n, 1, 1))
-    gt[:, :3, :3] = Rotation.from_rotvec(np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
-                                         ).as_matrix()
-    gt[:, :3, 3] = np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
+    gt = _random_walk_poses(np.random.default_rng(0), n)
     est = gt.copy()
     est[:, :3, 3] *= 1.25  # a camera path a quarter too long
     stamps = np.arange(n) * 0.033
@@ -183,10 +188,7 @@ def test_trajectory_metrics_report_rpe_on_every_pair_too():
 
     rng = np.random.default_rng(1)
     n = 100
-    gt = np.tile(np.eye(4), (n, 1, 1))
-    gt[:, :3, :3] = Rotation.from_rotvec(np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
-                                         ).as_matrix()
-    gt[:, :3, 3] = np.cumsum(rng.normal(scale=0.02, size=(n, 3)), 0)
+    gt = _random_walk_poses(rng, n)
     est = gt.copy()
     est[:, :3, :3] = est[:, :3, :3] @ Rotation.from_rotvec(
         rng.normal(scale=0.01, size=(n, 3))).as_matrix()
