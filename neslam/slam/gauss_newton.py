@@ -34,24 +34,25 @@ from neslam.render import render_rays
 EPS_DEPTH = 0.002  # metres
 EPS_COLOR = 0.01
 EPS_PX = 0.25
-# the rendered channels whose Jacobians a step needs, in this order
-CHANNELS = ("depth", "depth_coarse", "color")
 
 
 def render_with_jacobians(field, uv: torch.Tensor, K: torch.Tensor, T_wc: torch.Tensor,
-                          t: torch.Tensor) -> tuple[dict, dict]:
+                          t: torch.Tensor, color: bool = True) -> tuple[dict, dict]:
     """Render rays through ``uv (N, 2)`` at samples ``t (N, S)`` and differentiate them.
 
     Returns the detached render (as :func:`render_rays`) and ``{channel: (N, C, 6)}``, the
     derivative of ``depth`` / ``depth_coarse`` (C = 1) and ``color`` (C = 3) w.r.t. the
     right increment of ``T_wc (4, 4)``. The map's parameters get no ``.grad``.
+    ``color=False`` leaves ``color`` out of the Jacobians (not the render): each channel
+    is one backward pass, so a colour-free loss saves three of five.
     """
     o, d = pixel_rays(uv[None], K, T_wc[None])
     o = o[0].detach().requires_grad_(True)
     d = d[0].detach().requires_grad_(True)
     with torch.enable_grad():
         out = render_rays(field, o, d, t, "color")
-        Y = torch.cat([out["depth"][:, None], out["depth_coarse"][:, None], out["color"]], -1)
+        Y = [out["depth"][:, None], out["depth_coarse"][:, None]]
+        Y = torch.cat(Y + [out["color"]] if color else Y, -1)
         n_out = Y.shape[1]
         grads_o, grads_d = [], []
         for c in range(n_out):
@@ -59,9 +60,11 @@ def render_with_jacobians(field, uv: torch.Tensor, K: torch.Tensor, T_wc: torch.
             grads_o.append(go)
             grads_d.append(gd)
     d_o, d_d = ray_pose_jacobian(uv, K, T_wc)
-    go, gd = torch.stack(grads_o, 1), torch.stack(grads_d, 1)  # (N, 5, 3)
-    J = go.to(d_o) @ d_o + gd.to(d_d) @ d_d  # (N, 5, 6)
-    jac = {"depth": J[:, :1], "depth_coarse": J[:, 1:2], "color": J[:, 2:]}
+    go, gd = torch.stack(grads_o, 1), torch.stack(grads_d, 1)  # (N, C, 3)
+    J = go.to(d_o) @ d_o + gd.to(d_d) @ d_d  # (N, C, 6)
+    jac = {"depth": J[:, :1], "depth_coarse": J[:, 1:2]}
+    if color:
+        jac["color"] = J[:, 2:]
     return {k: v.detach() for k, v in out.items()}, jac
 
 

@@ -315,7 +315,8 @@ class Tracker:
         for it in range(c.gn_iters):
             uv = self.pixels(target, select, c.n_pixels).to(guess.device)
             D, S, C = gather(target.depth, uv), gather(target.std, uv), gather(target.color, uv)
-            out, jac = gn.render_with_jacobians(field, uv, target.K, T, self._samples(D, S))
+            out, jac = gn.render_with_jacobians(field, uv, target.K, T, self._samples(D, S),
+                                                color=c.color_weight > 0)
             value = float(self.loss_of_render(out, D, C, target, T))
             if not math.isfinite(value) or not all(torch.isfinite(j).all() for j in jac.values()):
                 reason = "nan"
@@ -324,7 +325,9 @@ class Tracker:
             last = value
             neq = gn.NormalEquations(device=T.device)
             n = uv.shape[0]
-            neq.add_l1(out["color"] - C, jac["color"], c.color_weight / (3 * n), gn.EPS_COLOR)
+            if c.color_weight > 0:
+                neq.add_l1(out["color"] - C, jac["color"], c.color_weight / (3 * n),
+                           gn.EPS_COLOR)
             keep = depth_inliers(out, D, c.min_valid_pixels)
             if keep is not None:
                 nk = int(keep.sum())

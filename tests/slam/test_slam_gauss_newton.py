@@ -93,6 +93,29 @@ def test_render_jacobians_match_autograd_through_the_pose(box_frame):
     assert torch.allclose(J, mine, atol=1e-5 * float(J.abs().max()))
     assert torch.allclose(out["depth"], channels(torch.zeros(6))[:, 0])
     assert field.beta.grad is None  # the map is only read
+    # a colour-free loss skips the colour Jacobians, not the depth ones nor the render
+    out2, jac2 = render_with_jacobians(field, uv, target.K, gt, t, color=False)
+    assert set(jac2) == {"depth", "depth_coarse"}
+    for k in jac2:
+        torch.testing.assert_close(jac2[k], jac[k], rtol=0, atol=0)
+    torch.testing.assert_close(out2["color"], out["color"], rtol=0, atol=0)
+
+
+def test_gauss_newton_at_colour_weight_zero_ignores_the_colours(box_frame):
+    field, gt, target = box_frame
+    start = perturb_pose(gt, [0.01, -0.01, 0.005, 0.005, -0.01, 0.005])
+    kp = pixel_select(1)(40)
+    noise = torch.rand(target.color.shape, generator=torch.Generator().manual_seed(2))
+    poses = {}
+    for w in (0.0, 0.15):
+        for name, color in (("image", target.color), ("noise", noise)):
+            tgt = TrackTarget(color, target.depth, target.std, target.K, keypoints=kp)
+            cfg = gn_config(f"tracking.color_weight={w}", "tracking.gn_iters=3")
+            res = Tracker(cfg, lr=1e-3, seed=0).track(field, tgt, start, pixel_select())
+            assert res.ok, res.reason
+            poses[w, name] = res.pose
+    assert torch.equal(poses[0.0, "image"], poses[0.0, "noise"])
+    assert not torch.equal(poses[0.15, "image"], poses[0.15, "noise"])
 
 
 def gn_config(*extra):

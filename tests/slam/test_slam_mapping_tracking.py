@@ -68,7 +68,7 @@ def pose_error(T_a, T_b):
 
 
 def test_tracking_recovers_small_perturbation(fitted):
-    cfg, kf = fitted["cfg"], fitted["kf"]
+    cfg, kf = copy.deepcopy(fitted["cfg"]), fitted["kf"]
     cfg.tracking.iters, cfg.tracking.n_pixels = 30, 256
     gt = kf.pose
     start = perturb_pose(gt, [0.02, -0.015, 0.01, 0.01, -0.015, 0.01])
@@ -130,14 +130,13 @@ def test_nan_loss_falls_back_to_motion_model(fitted, monkeypatch):
 
 
 def test_jump_is_rejected(fitted):
-    cfg, kf = fitted["cfg"], fitted["kf"]
+    cfg, kf = copy.deepcopy(fitted["cfg"]), fitted["kf"]
     cfg.tracking.max_translation = 1e-9  # any movement at all counts as a jump
     tracker = Tracker(cfg, lr=5e-2, seed=0)
     target = TrackTarget(kf.color, kf.depth, kf.std, kf.intrinsics.matrix_tensor())
     valid = torch.nonzero(kf.depth > 0)[:, [1, 0]].float()
     guess = perturb_pose(kf.pose, [0.05, 0, 0, 0, 0, 0])
     res = tracker.track(fitted["field"], target, guess, lambda n: valid[:n])
-    cfg.tracking.max_translation = 0.15
     assert res.reason == "jump" and torch.equal(res.pose, guess)
 
 
