@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from neslam.geometry import PoseParameter, orthonormalize
-from neslam.slam.tracker import pose_distance
+from neslam.geometry import PoseParameter, orthonormalize, pose_distance
 
 
 def adam_step(moments: list, grad: torch.Tensor, lr: float, betas=(0.9, 0.999),

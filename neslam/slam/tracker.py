@@ -31,10 +31,10 @@ from neslam.geometry import (
     PoseParameter,
     orthonormalize,
     pixel_rays,
+    pose_distance,
     pose_inverse,
     project,
     se3_exp,
-    se3_log,
 )
 from neslam.render import render_rays, sample_along_rays
 from neslam.render.losses import color_l1, uncertainty_depth_loss
@@ -79,12 +79,6 @@ def constant_velocity(T_prev: torch.Tensor, T_prev2: torch.Tensor | None) -> tor
     if T_prev2 is None:
         return T_prev.clone()
     return orthonormalize(T_prev @ (pose_inverse(T_prev2) @ T_prev))
-
-
-def pose_distance(T_a: torch.Tensor, T_b: torch.Tensor) -> tuple[float, float]:
-    """Translation (m) and rotation (deg) of ``T_a^-1 T_b``."""
-    xi = se3_log((pose_inverse(T_a) @ T_b)[None].double())[0]
-    return float(torch.linalg.norm(T_b[:3, 3] - T_a[:3, 3])), math.degrees(float(xi[3:].norm()))
 
 
 def is_jump(T_a: torch.Tensor, T_b: torch.Tensor, max_translation: float,

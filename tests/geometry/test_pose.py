@@ -10,6 +10,7 @@ from neslam.geometry import (
     make_pose,
     matrix_to_quat_xyzw,
     matrix_to_tum,
+    pose_distance,
     pose_inverse,
     quat_xyzw_to_matrix,
     relative_pose,
@@ -138,3 +139,23 @@ def test_pose_parameter_scale_sets_each_coordinates_step():
     assert abs(float(torch.atan2(R[1, 0], R[0, 0])) - 0.2) < 1e-9
     with pytest.raises(ShapeError):
         PoseParameter(torch.eye(4), scale=[1, 1, 1])
+
+
+def test_pose_distance_against_scipy_and_centres():
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(5):
+        T_a, T_b = random_poses(2)
+        angle = Rotation.from_matrix((T_a[:3, :3].T @ T_b[:3, :3]).numpy()).magnitude()
+        dt, dr = pose_distance(T_a, T_b)
+        assert dt == pytest.approx(float((T_b[:3, 3] - T_a[:3, 3]).norm()), abs=1e-12)
+        assert dr == pytest.approx(float(torch.rad2deg(torch.tensor(angle))), abs=1e-6)
+        # both motions seen from a common moved world: the distance does not change
+        W = se3_exp(torch.randn(1, 6, generator=gen, dtype=torch.float64))[0]
+        assert pose_distance(W @ T_a, W @ T_b) == pytest.approx((dt, dr), abs=1e-6)
+    # a pure turn about the camera centre has no distance, however far from the origin
+    T = make_pose(so3_exp(torch.tensor([[0.0, 0.0, 0.3]]))[0], torch.tensor([5.0, -2.0, 1.0]))
+    T2 = make_pose(so3_exp(torch.tensor([[0.0, 0.0, 0.8]]))[0], T[:3, 3])
+    dt, dr = pose_distance(T, T2)
+    assert dt == 0.0 and dr == pytest.approx(28.6478897, abs=1e-4)
+    with pytest.raises(ShapeError):
+        pose_distance(torch.eye(3), torch.eye(4))

@@ -6,9 +6,9 @@ import torch
 
 from neslam.data.detect import open_dataset
 from neslam.errors import ConfigError
+from neslam.geometry import pose_distance
 from neslam.slam.config import SLAMConfig
 from neslam.slam.motion_prior import OdometryPrior
-from neslam.slam.tracker import pose_distance
 
 
 @pytest.fixture(scope="module")
