@@ -99,14 +99,15 @@ def relative_pose(T_w_a: torch.Tensor, T_w_b: torch.Tensor) -> torch.Tensor:
 
 def pose_distance(T_a: torch.Tensor, T_b: torch.Tensor) -> tuple[float, float]:
     """Distance of two poses ``(4, 4)``: camera centres apart (m), and the rotation angle of
-    ``T_a^-1 T_b`` (deg). The centre distance, not the norm of log's ``v``: that one mixes in
-    the rotation's lever on the origin, which is not a motion of the camera."""
+    ``T_a^-1 T_b`` (deg), both in float64. The centre distance, not the norm of
+    ``se3_log(T_a^-1 T_b)``'s ``v = V(w)^-1 t``: that one scales the displacement by a factor
+    that depends on the rotation, so the jump limits in metres would mean less at fast turns."""
     for name, T in (("T_a", T_a), ("T_b", T_b)):
         if T.shape != (4, 4):
             raise ShapeError(f"{name} must be (4, 4), got {tuple(T.shape)}")
-    R_ab = (T_a[:3, :3].transpose(0, 1) @ T_b[:3, :3].to(T_a)).double()
-    angle = float(so3_log(R_ab[None])[0].norm())
-    return float(torch.linalg.norm(T_b[:3, 3].to(T_a) - T_a[:3, 3])), float(np.degrees(angle))
+    T_a, T_b = T_a.double(), T_b.to(device=T_a.device, dtype=torch.float64)
+    angle = float(so3_log((T_a[:3, :3].transpose(0, 1) @ T_b[:3, :3])[None])[0].norm())
+    return float(torch.linalg.norm(T_b[:3, 3] - T_a[:3, 3])), float(np.degrees(angle))
 
 
 def quat_xyzw_to_matrix(q: torch.Tensor) -> torch.Tensor:

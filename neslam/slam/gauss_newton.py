@@ -51,8 +51,10 @@ def render_with_jacobians(field, uv: torch.Tensor, K: torch.Tensor, T_wc: torch.
     d = d[0].detach().requires_grad_(True)
     with torch.enable_grad():
         out = render_rays(field, o, d, t, "color")
-        Y = [out["depth"][:, None], out["depth_coarse"][:, None]]
-        Y = torch.cat(Y + [out["color"]] if color else Y, -1)
+        channels = [out["depth"][:, None], out["depth_coarse"][:, None]]
+        if color:
+            channels.append(out["color"])
+        Y = torch.cat(channels, -1)
         n_out = Y.shape[1]
         grads_o, grads_d = [], []
         for c in range(n_out):

@@ -1,3 +1,5 @@
+import math
+
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
@@ -149,13 +151,23 @@ def test_pose_distance_against_scipy_and_centres():
         dt, dr = pose_distance(T_a, T_b)
         assert dt == pytest.approx(float((T_b[:3, 3] - T_a[:3, 3]).norm()), abs=1e-12)
         assert dr == pytest.approx(float(torch.rad2deg(torch.tensor(angle))), abs=1e-6)
-        # both motions seen from a common moved world: the distance does not change
+        # a change of world frame moves both poses alike (rules out world-frame quantities
+        # such as the distance of the two translations' norms)
         W = se3_exp(torch.randn(1, 6, generator=gen, dtype=torch.float64))[0]
         assert pose_distance(W @ T_a, W @ T_b) == pytest.approx((dt, dr), abs=1e-6)
-    # a pure turn about the camera centre has no distance, however far from the origin
+        # mixed dtypes: computed in float64 whichever comes first
+        assert pose_distance(T_a.float(), T_b) == pytest.approx(pose_distance(T_b, T_a.float()))
+    # the first check above rules out |v| of se3_log: with rotation, |v| != centre distance
+    # (1 rad about z with 1 m along x: |v| = 1 / sinc(1/2) = 1.043 m)
+    T_b = make_pose(so3_exp(torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64))[0],
+                    torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+    xi = se3_log(T_b[None])[0]
+    assert float(xi[:3].norm()) == pytest.approx(0.5 / math.sin(0.5), abs=1e-6)
+    assert pose_distance(torch.eye(4, dtype=torch.float64), T_b)[0] == pytest.approx(1.0)
     T = make_pose(so3_exp(torch.tensor([[0.0, 0.0, 0.3]]))[0], torch.tensor([5.0, -2.0, 1.0]))
     T2 = make_pose(so3_exp(torch.tensor([[0.0, 0.0, 0.8]]))[0], T[:3, 3])
-    dt, dr = pose_distance(T, T2)
+    dt, dr = pose_distance(T, T2)  # a pure turn about the camera centre
     assert dt == 0.0 and dr == pytest.approx(28.6478897, abs=1e-4)
-    with pytest.raises(ShapeError):
-        pose_distance(torch.eye(3), torch.eye(4))
+    for bad in ((torch.eye(3), torch.eye(4)), (torch.eye(4), torch.eye(4)[None])):
+        with pytest.raises(ShapeError):
+            pose_distance(*bad)

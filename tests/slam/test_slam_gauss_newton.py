@@ -96,13 +96,23 @@ def test_render_jacobians_match_autograd_through_the_pose(box_frame):
     # a colour-free loss skips the colour Jacobians, not the depth ones nor the render
     out2, jac2 = render_with_jacobians(field, uv, target.K, gt, t, color=False)
     assert set(jac2) == {"depth", "depth_coarse"}
-    for k in jac2:
-        torch.testing.assert_close(jac2[k], jac[k], rtol=0, atol=0)
+    for k in jac2:  # the batched matmul's shape differs, so rounding may too
+        torch.testing.assert_close(jac2[k], jac[k], rtol=1e-6, atol=1e-7 * float(J.abs().max()))
     torch.testing.assert_close(out2["color"], out["color"], rtol=0, atol=0)
 
 
-def test_gauss_newton_at_colour_weight_zero_ignores_the_colours(box_frame):
+def test_gauss_newton_at_colour_weight_zero_ignores_the_colours(box_frame, monkeypatch):
+    from neslam.slam import gauss_newton as gn
+
     field, gt, target = box_frame
+    asked = []
+    real = gn.render_with_jacobians
+
+    def spy(*a, color=True):
+        asked.append(color)
+        return real(*a, color=color)
+
+    monkeypatch.setattr(gn, "render_with_jacobians", spy)
     start = perturb_pose(gt, [0.01, -0.01, 0.005, 0.005, -0.01, 0.005])
     kp = pixel_select(1)(40)
     noise = torch.rand(target.color.shape, generator=torch.Generator().manual_seed(2))
@@ -111,9 +121,12 @@ def test_gauss_newton_at_colour_weight_zero_ignores_the_colours(box_frame):
         for name, color in (("image", target.color), ("noise", noise)):
             tgt = TrackTarget(color, target.depth, target.std, target.K, keypoints=kp)
             cfg = gn_config(f"tracking.color_weight={w}", "tracking.gn_iters=3")
+            asked.clear()
             res = Tracker(cfg, lr=1e-3, seed=0).track(field, tgt, start, pixel_select())
             assert res.ok, res.reason
             poses[w, name] = res.pose
+            # the colour Jacobians (three of five backward passes) only where they are used
+            assert asked == [w > 0] * 3
     assert torch.equal(poses[0.0, "image"], poses[0.0, "noise"])
     assert not torch.equal(poses[0.15, "image"], poses[0.15, "noise"])
 
