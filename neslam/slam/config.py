@@ -195,7 +195,8 @@ class RefineConfig:
     # refinement, 2.71 on every 3rd, 3.10 on every 6th: within the seed-to-seed spread, so the
     # cheaper one. TUM preset (colour-free), seeds 0-3: every 6th 2.35 / 2.36 / 2.62 / 3.22 cm
     # (RPE-30 rotation 2.23 deg mean), every 3rd 2.45 / 2.59 / 2.70 / 2.70 (2.14 deg; +0.1 s per
-    # frame), every 2nd 2.55 / - / - / 2.65 (seeds 0 / 3): the same mean ATE, so still the 6th
+    # frame), every 2nd 2.55 / - / - / 2.65 (seeds 0 / 3): the same mean ATE, so still the 6th.
+    # Off (refine.enabled false), seeds 0-3: 2.48 / 2.94 / 2.73 / 2.97 cm (2.78; RPE-30 2.11)
     every: int = 6
     views: int = 1  # virtual views rendered per refinement
     steps: int = 3  # detector updates per refinement
