@@ -109,8 +109,8 @@ def track_one(system, cfg, field, frames, gt, j, seed, start, odometry, net):
     target = TrackTarget(kf.color, kf.depth, kf.std, K, kps, icp)
     res = tracker.track(field, target, guess, lambda n: sel(frame, n))
     T_gt = torch.from_numpy(gt[j])
-    d0 = pose_distance(T_gt, guess.double())
-    d1 = pose_distance(T_gt, res.pose.double())
+    d0 = pose_distance(T_gt, guess)
+    d1 = pose_distance(T_gt, res.pose)
     shift = (torch.linalg.inv(T_gt) @ res.pose.double())[:3, 3]
     return {"frame": j, "seed": seed,
             "start_cm": 100 * d0[0], "start_deg": d0[1], "cm": 100 * d1[0], "deg": d1[1],

@@ -18,7 +18,7 @@ from neslam.data.frame import RGBDDataset, RGBDFrame
 from neslam.data.trajectory import write_tum_trajectory
 from neslam.errors import DataError
 from neslam.geometry import orthonormalize as _orthonormalize
-from neslam.geometry import pose_inverse, se3_exp, se3_log, so3_log
+from neslam.geometry import pose_distance, pose_inverse, se3_exp, se3_log
 from neslam.io_utils import write_json_atomic
 
 
@@ -63,10 +63,9 @@ class TrackResult:
 
 
 def relative_motion(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
-    """Translation (m) and rotation (deg) of ``T_a^-1 T_b`` for two ``(4, 4)`` poses."""
-    rel = pose_inverse(torch.from_numpy(T_a)) @ torch.from_numpy(T_b)
-    angle = float(so3_log(rel[None, :3, :3]).norm()) * 180.0 / np.pi
-    return float(rel[:3, 3].norm()), angle
+    """Translation (m) and rotation (deg) of ``T_a^-1 T_b`` for two ``(4, 4)`` numpy poses
+    (:func:`neslam.geometry.pose_distance`)."""
+    return pose_distance(torch.from_numpy(np.asarray(T_a)), torch.from_numpy(np.asarray(T_b)))
 
 
 def orthonormalize(T: np.ndarray) -> np.ndarray:

@@ -94,7 +94,7 @@ class WindowPoses:
             if not bool(self._free[b]) or not torch.isfinite(T).all():
                 continue
             T = T.to(kf.pose.dtype)
-            dt, dr = pose_distance(kf.pose.double(), T.double())
+            dt, dr = pose_distance(kf.pose, T)
             kf.pose = moved[kf.index] = T
             self.updates += 1
             self.shift_m += dt
