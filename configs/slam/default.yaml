@@ -92,6 +92,7 @@ mapping:
   n_pixels: 512
   window: 0
   keyframe_every: 5
+  global_keyframes: 0
   current_ratio: 0.0
   mid_ratio: 0.4
   fine_ratio: 0.6
@@ -117,9 +118,19 @@ mesh:
   voxel: 0.03
   cull: true
   depth_tol: 0.1
+  free_space_tol: 0.05
+  min_component: 100
   chunk: 65536
 output:
+  eval_views: 50
+  eval_step: 8
+  eval_strat: 32
+  eval_surface: 16
+  eval_passes: 2
+  floater_tol: 0.05
   n_renders: 3
+  render_step: 2
+  mesh_views: 4
   render_strat: 8
   render_surface: 16
   render_chunk: 4096

@@ -100,6 +100,23 @@ class Intrinsics:
             )
         return replace(self, cx=self.cx - left, cy=self.cy - top, width=width, height=height)
 
+    def subsample(self, step: int) -> Intrinsics:
+        """Intrinsics of the pixel lattice ``(step u' + o, step v' + o)``, ``o = step // 2``.
+
+        Unlike :meth:`resize` no pixel is interpolated: pixel ``(u', v')`` of the result is
+        exactly pixel ``(step u' + o, step v' + o)`` of this camera, so an image of it is
+        ``image[o::step, o::step]``.
+        """
+        step = int(step)
+        if step < 1:
+            raise ShapeError(f"subsample step must be an integer >= 1, got {step}")
+        o = step // 2
+        if o >= self.width or o >= self.height:
+            raise ShapeError(f"subsample step {step} too large for {self.width}x{self.height}")
+        return replace(self, fx=self.fx / step, fy=self.fy / step, cx=(self.cx - o) / step,
+                       cy=(self.cy - o) / step, width=len(range(o, self.width, step)),
+                       height=len(range(o, self.height, step)))
+
     def without_distortion(self) -> Intrinsics:
         return replace(self, dist=())
 

@@ -225,6 +225,9 @@ class MappingConfig:
     n_pixels: int = 512
     window: int = 0  # active keyframes; 0 = per-dataset value of WINDOW
     keyframe_every: int = 5
+    # keyframes added to each window from the whole run, overlapping the current view or not
+    # (NICE-SLAM's global keyframe selection; keyframes.select_window)
+    global_keyframes: int = 0
     # fraction of each batch's rays taken from the current frame (0 = uniform over the window).
     # 0: measured, 0.5 made tum_fr1_rpy_200 mapping-only (40 frames) worse, 16.3 -> 19.2 cm
     current_ratio: float = 0.0
@@ -277,13 +280,30 @@ class MeshConfig:
     voxel: float = 0.03
     cull: bool = True
     depth_tol: float = 0.1  # metres behind the observed surface still counted as seen
+    # vertices this far (metres) in front of a keyframe's depth lie in space the camera saw
+    # through: floaters, removed (0 = kept)
+    free_space_tol: float = 0.05
+    min_component: int = 100  # connected pieces of fewer faces are removed after culling
     chunk: int = 65536
 
 
 @dataclass
 class OutputConfig:
-    n_renders: int = 3  # frames rendered into renders/ and used for Depth L1 / PSNR
-    render_strat: int = 8  # samples per ray of those renders (all rays have a prior)
+    # the honest map metrics (neslam.slam.map_eval): the field rendered without any depth
+    # prior at eval_views poses spread over the run, on every eval_step-th pixel, with
+    # eval_passes coarse-to-fine passes of eval_strat + eval_surface samples per ray
+    eval_views: int = 50
+    eval_step: int = 8
+    eval_strat: int = 32
+    eval_surface: int = 16
+    eval_passes: int = 2
+    floater_tol: float = 0.05  # metres in front of an observed depth that count as floater
+    n_renders: int = 3  # frames rendered (unguided) into renders/
+    render_step: int = 2  # pixel step of those renders
+    mesh_views: int = 4  # PNG pictures of the mesh in mesh_views/
+    # the *_guided figures: full-size renders of the n_renders frames whose samples follow
+    # the frame's own depth prior (render_strat stratified + render_surface around it)
+    render_strat: int = 8
     render_surface: int = 16
     render_chunk: int = 4096
     mesh: bool = True
@@ -443,9 +463,23 @@ class SLAMConfig:
         _check_range("mapping.min_render_std", m.min_render_std, 0, 10)
         _check_range("mapping.bounds_margin", m.bounds_margin, 0, 100)
         _check_range("mapping.min_valid_ratio", m.min_valid_ratio, 0, 1)
+        _check_range("mapping.global_keyframes", m.global_keyframes, 0, 10_000)
         _check_range("mesh.voxel", self.mesh.voxel, 1e-3, 10)
         _check_range("mesh.depth_tol", self.mesh.depth_tol, 0, 10)
         _check_range("mesh.chunk", self.mesh.chunk, 1, 100_000_000)
+        _check_range("mesh.free_space_tol", self.mesh.free_space_tol, 0, 10)
+        _check_range("mesh.min_component", self.mesh.min_component, 0, 100_000_000)
+        o = self.output
+        _check_range("output.eval_views", o.eval_views, 0, 100_000)
+        _check_range("output.eval_step", o.eval_step, 1, 64)
+        _check_range("output.eval_strat", o.eval_strat, 0, 1024)
+        _check_range("output.eval_surface", o.eval_surface, 0, 1024)
+        if o.eval_strat + o.eval_surface < 2:
+            raise ConfigError("output.eval_strat", "eval_strat + eval_surface must be >= 2")
+        _check_range("output.eval_passes", o.eval_passes, 1, 10)
+        _check_range("output.floater_tol", o.floater_tol, 0, 10, lo_open=True)
+        _check_range("output.render_step", o.render_step, 1, 64)
+        _check_range("output.mesh_views", o.mesh_views, 0, 100)
         _check_range("output.n_renders", self.output.n_renders, 0, 10_000)
         _check_range("output.render_chunk", self.output.render_chunk, 1, 10_000_000)
         _check_range("output.render_strat", self.output.render_strat, 0, 1024)

@@ -67,13 +67,17 @@ def select_window(
     window: int,
     generator: torch.Generator | None = None,
     n_points: int = 256,
+    n_global: int = 0,
 ) -> list[Keyframe]:
     """Active mapping window: the current frame, the latest keyframe and up to ``window - 2``
-    keyframes drawn at random among those that see part of the current frame (NICE-SLAM).
+    keyframes drawn at random among those that see part of the current frame (NICE-SLAM),
+    plus ``n_global`` more drawn from all other keyframes, seen from here or not.
 
     The random draw (not the top overlaps) is deliberate: over successive mapping calls it
     revisits every overlapping keyframe, which is what keeps older parts of the map from
-    being forgotten.
+    being forgotten. The global draw does the same for parts the camera has left (NICE-SLAM's
+    global keyframe selection): their grid cells are shared with the current view's decoders
+    and features only through the optimiser, and drift when never supervised again.
     """
     others = [kf for kf in keyframes if kf.index != current.index]
     if window <= 1 or not others:
@@ -87,6 +91,11 @@ def select_window(
         if candidates:
             order = torch.randperm(len(candidates), generator=generator).tolist()
             chosen = [candidates[i] for i in order[: window - 2]]
+    if n_global > 0:
+        taken = {id(kf) for kf in chosen}
+        pool = [kf for kf in rest if id(kf) not in taken]
+        order = torch.randperm(len(pool), generator=generator).tolist()
+        chosen += [pool[i] for i in order[:n_global]]
     return sorted(chosen, key=lambda kf: kf.index) + [latest, current]
 
 

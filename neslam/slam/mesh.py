@@ -3,7 +3,9 @@
 Culling keeps what a camera saw: a vertex survives if it projects inside at least one
 keyframe's image, in front of the camera, and not more than ``depth_tol`` behind the depth that
 keyframe measured there. Grid cells no ray reached decode to arbitrary SDF values and would
-otherwise leave floating surfaces.
+otherwise leave floating surfaces. With ``free_space_tol`` > 0 a vertex that lies more than
+that in front of a keyframe's depth (space the camera saw through: a floater) goes too, and
+so do the connected pieces of fewer than ``min_component`` faces that culling leaves behind.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import torch
 import trimesh
 from skimage.measure import marching_cubes
 
-from neslam.geometry import in_frustum, world_to_pixels
+from neslam.geometry import depth_visibility
 
 
 def grid_points(lo: np.ndarray, hi: np.ndarray, voxel: float) -> tuple[np.ndarray, tuple]:
@@ -32,27 +34,32 @@ def sdf_volume(field, lo, hi, voxel: float, chunk: int = 65536, device="cpu") ->
     return field.sdf(x, chunk=chunk).reshape(shape).cpu().numpy()
 
 
-@torch.no_grad()
-def seen_mask(
-    vertices: torch.Tensor, keyframes, depth_tol: float, chunk: int = 200_000
-) -> torch.Tensor:
+def keyframe_visibility(vertices: torch.Tensor, keyframes, depth_tol: float,
+                        free_space_tol: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(seen, floater)`` ``(V,)`` bool of vertices against the keyframes' depth
+    (:func:`neslam.geometry.depth_visibility`); ``floater`` is all False when
+    ``free_space_tol`` is 0."""
+    poses = torch.stack([kf.pose for kf in keyframes]).to(vertices)
+    depths = torch.stack([kf.depth for kf in keyframes]).to(vertices)
+    seen, bad = depth_visibility(vertices, poses, depths, keyframes[0].intrinsics,
+                                 behind_tol=depth_tol,
+                                 front_tol=free_space_tol if free_space_tol > 0 else 1e9)
+    return seen, bad
+
+
+def seen_mask(vertices: torch.Tensor, keyframes, depth_tol: float) -> torch.Tensor:
     """``(V,)`` bool: the vertex is seen by at least one keyframe (see module docstring)."""
-    seen = torch.zeros(vertices.shape[0], dtype=torch.bool, device=vertices.device)
-    for kf in keyframes:
-        intr = kf.intrinsics
-        K = intr.matrix_tensor(vertices.device, vertices.dtype)
-        T = kf.pose.to(vertices)
-        for s in range(0, vertices.shape[0], chunk):
-            v = vertices[s : s + chunk]
-            uv, z = world_to_pixels(v[None], K, T[None])
-            uv, z = uv[0], z[0]
-            inside = in_frustum(uv, z, intr.width, intr.height)
-            u = uv[:, 0].round().long().clamp(0, intr.width - 1)
-            r = uv[:, 1].round().long().clamp(0, intr.height - 1)
-            d = kf.depth.to(vertices)[r, u]
-            ok = inside & (d > 0) & (z <= d + depth_tol)
-            seen[s : s + chunk] |= ok
-    return seen
+    return keyframe_visibility(vertices, keyframes, depth_tol)[0]
+
+
+def small_components(faces: np.ndarray, min_faces: int) -> np.ndarray:
+    """``(F,)`` bool: the face belongs to a connected piece of fewer than ``min_faces``."""
+    if min_faces <= 1 or len(faces) == 0:
+        return np.zeros(len(faces), dtype=bool)
+    adjacency = trimesh.graph.face_adjacency(faces)
+    labels = trimesh.graph.connected_component_labels(adjacency, node_count=len(faces))
+    sizes = np.bincount(labels)
+    return sizes[labels] < min_faces
 
 
 def observed_bounds(keyframes, margin: float) -> tuple[np.ndarray, np.ndarray] | None:
@@ -77,11 +84,15 @@ def observed_bounds(keyframes, margin: float) -> tuple[np.ndarray, np.ndarray] |
 
 
 def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
-                 depth_tol: float = 0.1, chunk: int = 65536) -> trimesh.Trimesh:
+                 depth_tol: float = 0.1, chunk: int = 65536, free_space_tol: float = 0.0,
+                 min_component: int = 0, stats: dict | None = None) -> trimesh.Trimesh:
     """Coloured, culled triangle mesh of the zero level set (world frame, metres).
 
     Returns an empty mesh (no faces) when the SDF has no zero crossing in the seen space.
+    ``stats``, when given, receives the face counts of each step (``marching_cubes``,
+    ``unseen``, ``floaters``, ``small_components``: faces removed).
     """
+    stats = {} if stats is None else stats
     device = field.bounds.device
     fb = field.bounds.cpu().numpy()
     ob = observed_bounds(keyframes, 2 * voxel)
@@ -93,11 +104,20 @@ def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
         return trimesh.Trimesh()
     verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(voxel,) * 3)
     verts = verts + lo[None]
+    stats["marching_cubes"] = int(len(faces))
     v = torch.from_numpy(verts.astype(np.float32)).to(device)
     if cull and keyframes:
-        keep = seen_mask(v, keyframes, depth_tol).cpu().numpy()
-        face_ok = keep[faces].all(axis=1)
-        faces = faces[face_ok]
+        seen, bad = keyframe_visibility(v, keyframes, depth_tol, free_space_tol)
+        seen, bad = seen.cpu().numpy(), bad.cpu().numpy()
+        unseen = ~seen[faces].all(axis=1)
+        floating = bad[faces].any(axis=1) & ~unseen
+        keep = ~(unseen | floating)
+        small = np.zeros_like(keep)
+        small[keep] = small_components(faces[keep], min_component)
+        keep &= ~small
+        stats.update(unseen=int(unseen.sum()), floaters=int(floating.sum()),
+                     small_components=int(small.sum()))
+        faces = faces[keep]
         used = np.unique(faces)
         remap = -np.ones(len(verts), dtype=np.int64)
         remap[used] = np.arange(len(used))

@@ -4,8 +4,11 @@ Layout of ``OUT``::
 
     config.yaml        the configuration actually used
     trajectory.txt     TUM format, rewritten (atomically) as frames are tracked
-    mesh.ply           marching-cubes mesh with vertex colours, culled to seen space
-    renders/           frame_XXXXX_{color,depth,std}.png for a few frames
+    mesh.ply           marching-cubes mesh with vertex colours, culled to seen space and
+                       free of floaters (see neslam.slam.mesh)
+    mesh_views/        view_XX.png: the mesh from an overview and a few camera poses
+    renders/           frame_XXXXX_{color,depth,std}.png: the map rendered without any depth
+                       prior at a few frames (every output.render_step-th pixel)
     priors/            XXXXXX_{depth,std,depth16}.png: the depth prior (D, S) of those
                        frames (raw depth + sensor S, or the completion net's output)
     metrics.json       when ground truth exists (see :func:`compute_metrics`)
@@ -79,6 +82,20 @@ class RunFolder:
 
     def write_mesh(self, mesh) -> None:
         atomic_write_bytes(self.mesh_path, mesh.export(file_type="ply"))
+
+    def write_mesh_views(self, mesh, poses: list, intrinsics) -> list[Path]:
+        """PNG pictures of ``mesh`` from camera-to-world ``poses`` -> ``mesh_views/``."""
+        from neslam.geometry import cast_mesh, make_intersector
+        from neslam.viz import shade_mesh_view
+
+        ray, _ = make_intersector(mesh)
+        paths = []
+        for k, T in enumerate(poses):
+            img = shade_mesh_view(mesh, cast_mesh(mesh, T, intrinsics, ray))
+            p = self.root / "mesh_views" / f"view_{k:02d}.png"
+            atomic_write_bytes(p, encode_png(img))
+            paths.append(p)
+        return paths
 
     def write_render(self, index: int, color: np.ndarray, depth: np.ndarray, std: np.ndarray,
                      max_depth: float) -> list[Path]:
@@ -188,6 +205,120 @@ def render_indices(indices: list[int], keyframe_indices: set[int], n: int) -> li
     return sorted({held[p] for p in pos})
 
 
+def frame_intrinsics(dataset):
+    """The intrinsics of the dataset's frames (of the first frame when it has none itself)."""
+    intr = getattr(dataset, "intrinsics", None)
+    return intr if intr is not None else dataset[0].intrinsics
+
+
+def map_metrics(slam, dataset, mesh) -> dict:
+    """The honest map figures (:mod:`neslam.slam.map_eval`) at ``output.eval_views`` poses
+    spread over the run, and the unguided renders of ``output.n_renders`` of them."""
+    import torch
+
+    from neslam.render import render_image
+    from neslam.slam.map_eval import MapEvaluator, eval_indices
+
+    cfg, st, out = slam.cfg, slam.state, slam.out
+    o, r = cfg.output, cfg.render
+    pos_of = {idx: k for k, idx in enumerate(st.indices)}
+    ev = MapEvaluator(slam.field, mesh, r.near, r.far, o.eval_step, o.eval_strat,
+                      o.eval_surface, o.eval_passes, o.render_chunk)
+    clean = False
+    held_poses, held_depths = [], []
+    kf_idx = {kf.index for kf in st.keyframes}
+    for i in eval_indices(st.indices, o.eval_views):
+        frame = dataset[i]
+        clean = frame.depth_clean is not None
+        ref = frame.depth_clean if clean else frame.depth
+        T = st.poses[pos_of[i]].numpy()
+        ev.view(i, T, frame.intrinsics, frame.color, ref)
+        if i not in kf_idx:
+            held_poses.append(T)
+            held_depths.append(np.nan_to_num(np.asarray(frame.depth, dtype=np.float32)))
+    res = ev.summary()
+    res["keyframe_views"] = sum(v in kf_idx for v in res["views"])
+    res["reference_depth"] = "clean" if clean else "sensor"
+    if len(mesh.faces) and held_poses:
+        from neslam.eval.floaters import floater_share
+
+        res["floaters_heldout_pct"] = floater_share(
+            mesh, np.stack(held_poses), np.stack(held_depths), frame_intrinsics(dataset),
+            o.floater_tol, seed=cfg.seed)
+    for i in render_indices(st.indices, kf_idx, o.n_renders):
+        frame = dataset[i]
+        intr = frame.intrinsics.subsample(o.render_step)
+        img = render_image(slam.field, st.poses[pos_of[i]].float(), intr, r.near, r.far,
+                           chunk=o.render_chunk, n_strat=o.eval_strat, n_surface=o.eval_surface,
+                           prior_passes=o.eval_passes)
+        color, depth, std = (img[k].cpu().numpy() for k in ("color", "depth", "std"))
+        out.write_render(i, color, depth, std, max_depth=r.far)
+        D, S = slam.depth_prior(frame)
+        out.write_prior(i, torch.as_tensor(D).cpu().numpy(), torch.as_tensor(S).cpu().numpy(),
+                        max_depth=r.far)
+    return res
+
+
+def guided_render_metrics(slam, dataset) -> dict:
+    """Depth L1 / PSNR of full-size renders whose samples follow the frame's own depth prior
+    (``*_guided``): how well the map fits the depth it was given, not a map figure."""
+    import torch
+
+    from neslam.render import render_image
+
+    cfg, st = slam.cfg, slam.state
+    kf_idx = {kf.index for kf in st.keyframes}
+    pos_of = {idx: k for k, idx in enumerate(st.indices)}
+    frames = render_indices(st.indices, kf_idx, cfg.output.n_renders)
+    renders = []
+    for i in frames:
+        frame = dataset[i]
+        D, S = slam.depth_prior(frame)
+        r = render_image(slam.field, st.poses[pos_of[i]].float(), frame.intrinsics,
+                         cfg.render.near, cfg.render.far, chunk=cfg.output.render_chunk,
+                         prior_depth=torch.as_tensor(D).float(),
+                         prior_std=torch.clamp(torch.as_tensor(S).float(),
+                                               min=cfg.render.surface_std_min),
+                         n_strat=cfg.output.render_strat,
+                         n_surface=cfg.output.render_surface)
+        ref = frame.depth_clean if frame.depth_clean is not None else frame.depth
+        renders.append({"color": r["color"].cpu().numpy(), "depth": r["depth"].cpu().numpy(),
+                        "ref_color": frame.color, "ref_depth": np.nan_to_num(ref)})
+    if not renders:
+        return {}
+    m = image_metrics(renders)
+    out = {"guided_frames": frames}
+    if "depth_l1_cm" in m:
+        out["depth_l1_guided_cm"] = m["depth_l1_cm"]
+    if "psnr_db" in m:
+        out["psnr_guided_db"] = m["psnr_db"]
+    return out
+
+
+def mesh_view_poses(poses: list, mesh, n: int) -> list[np.ndarray]:
+    """``n`` viewpoints of a mesh: an overview from above and behind the first camera, and
+    camera poses spread over the run, each pulled 0.5 m back along its view axis."""
+    from neslam.geometry import look_at
+
+    if n <= 0 or not poses:
+        return []
+    views = []
+    centre = np.asarray(mesh.bounds).mean(0)
+    first = np.asarray(poses[0])
+    # "up" of the first camera (its -y axis) keeps the overview upright in any world frame
+    up = -first[:3, 1]
+    eye = first[:3, 3] - 1.0 * first[:3, 2] + 1.5 * up
+    try:
+        views.append(look_at(eye, centre, up=up))
+    except ValueError:
+        pass
+    for k in np.linspace(0, len(poses) - 1, max(n - len(views), 0)).round().astype(int):
+        T = np.array(poses[k], dtype=np.float64)
+        T[:3, 3] -= 0.5 * T[:3, 2]
+        views.append(T)
+    return views[:n]
+
+
 def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     """Mesh, renders and metrics of a finished :class:`~neslam.slam.system.NeSLAM` run.
 
@@ -197,7 +328,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     import torch
     import trimesh
 
-    from neslam.render import render_image
+    from neslam.slam.map_eval import mesh_floaters
     from neslam.slam.mesh import extract_mesh
 
     cfg, st, out = slam.cfg, slam.state, slam.out
@@ -227,42 +358,35 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
             "mean_shift_cm": 100 * ba.shift_m / n, "mean_shift_deg": ba.shift_deg / n}
     mesh = trimesh.Trimesh()
     if cfg.output.mesh and slam.field is not None:
+        stats: dict = {}
         try:
             mesh = extract_mesh(slam.field, st.keyframes, cfg.mesh.voxel, cfg.mesh.cull,
-                                cfg.mesh.depth_tol, cfg.mesh.chunk)
+                                cfg.mesh.depth_tol, cfg.mesh.chunk, cfg.mesh.free_space_tol,
+                                cfg.mesh.min_component, stats)
         except Exception as e:  # noqa: BLE001 - recorded, the rest of the outputs still matter
             metrics["errors"]["mesh"] = f"{type(e).__name__}: {e}"
         out.write_mesh(mesh)
-        metrics["mesh"] = {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
+        metrics["mesh"] = {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)),
+                           "faces_removed": stats}
+        if len(mesh.faces):
+            try:
+                metrics["mesh"]["floaters_pct"] = mesh_floaters(
+                    mesh, st.keyframes, cfg.output.floater_tol, cfg.seed)
+                out.write_mesh_views(mesh, mesh_view_poses(
+                    [st.poses[k].numpy() for k in range(len(st.poses))], mesh,
+                    cfg.output.mesh_views), frame_intrinsics(dataset))
+            except Exception as e:  # noqa: BLE001
+                metrics["errors"]["mesh_views"] = f"{type(e).__name__}: {e}"
 
-    renders, clean_ref = [], False
-    kf_idx = {kf.index for kf in st.keyframes}
-    pos_of = {idx: k for k, idx in enumerate(st.indices)}
-    for i in render_indices(st.indices, kf_idx, cfg.output.n_renders):
-        frame = dataset[i]
-        D, S = slam.depth_prior(frame)
-        r = render_image(slam.field, st.poses[pos_of[i]].float(), frame.intrinsics,
-                         cfg.render.near, cfg.render.far, chunk=cfg.output.render_chunk,
-                         prior_depth=torch.as_tensor(D).float(),
-                         prior_std=torch.clamp(torch.as_tensor(S).float(),
-                                               min=cfg.render.surface_std_min),
-                         n_strat=cfg.output.render_strat,
-                         n_surface=cfg.output.render_surface)
-        color, depth, std = (r[k].cpu().numpy() for k in ("color", "depth", "std"))
-        out.write_render(i, color, depth, std, max_depth=cfg.render.far)
-        out.write_prior(i, torch.as_tensor(D).cpu().numpy(), torch.as_tensor(S).cpu().numpy(),
-                        max_depth=cfg.render.far)
-        clean_ref = frame.depth_clean is not None
-        ref = frame.depth_clean if clean_ref else frame.depth
-        renders.append({"color": color, "depth": depth, "ref_color": frame.color,
-                        "ref_depth": np.nan_to_num(ref)})
-    if renders:
+    if slam.field is not None and st.poses:
         try:
-            metrics["image"] = image_metrics(renders)
-            metrics["image"]["frames"] = render_indices(st.indices, kf_idx, cfg.output.n_renders)
-            metrics["image"]["reference_depth"] = "clean" if clean_ref else "sensor"
+            metrics["image"] = map_metrics(slam, dataset, mesh)
         except Exception as e:  # noqa: BLE001
             metrics["errors"]["image"] = f"{type(e).__name__}: {e}"
+        try:
+            metrics.setdefault("image", {}).update(guided_render_metrics(slam, dataset))
+        except Exception as e:  # noqa: BLE001
+            metrics["errors"]["image_guided"] = f"{type(e).__name__}: {e}"
 
     have_gt = np.isfinite(gt.reshape(len(gt), -1)).all(1)
     if have_gt.sum() >= 3 and len(st.poses) >= 3:

@@ -145,7 +145,8 @@ class NeSLAM:
         self.mapper.grow_bounds(pts)
         with self._lock:
             kfs = list(self.state.keyframes)
-        window = select_window(kfs, kf, self.cfg.window(), self._gen_kf)
+        window = select_window(kfs, kf, self.cfg.window(), self._gen_kf,
+                              n_global=m.global_keyframes)
         self.mapper.optimize(window, m.first_iters if first else m.iters)
         if self.mapper.refined:
             with self._lock:

@@ -69,3 +69,17 @@ def test_undistort_maps_agree_with_undistort_points():
     src = np.array([[[mx[v, u], my[v, u]]]], dtype=np.float64)
     und = cv2.undistortPoints(src, intr.matrix(), np.array(intr.dist), P=intr.matrix())
     assert np.allclose(und.ravel(), [u, v], atol=0.05)
+
+
+@pytest.mark.parametrize("step", [1, 2, 3, 8])
+def test_subsample_keeps_the_rays_of_the_pixels_it_keeps(step):
+    cam = Intrinsics(517.3, 516.5, 318.6 / 2, 255.3 / 2, 320, 240)
+    sub = cam.subsample(step)
+    o = step // 2
+    full = ray_directions(cam)[o::step, o::step]
+    assert (sub.height, sub.width) == tuple(full.shape[:2])
+    torch.testing.assert_close(ray_directions(sub), full)
+    with pytest.raises(ShapeError):
+        cam.subsample(0)
+    with pytest.raises(ShapeError):
+        Intrinsics(10.0, 10.0, 1.0, 1.0, 3, 3).subsample(8)

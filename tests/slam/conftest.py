@@ -9,7 +9,8 @@ FAST = [
     "tracking.n_pixels=128", "tracking.iters=3", "mapping.n_pixels=256", "mapping.iters=3",
     "mapping.first_iters=10", "mapping.every=2", "mapping.keyframe_every=2",
     "mapping.sdf_rays=256", "mapping.eikonal_points=64", "output.n_renders=1",
-    "output.render_chunk=8192", "mesh.voxel=0.12", "threads=1",
+    "output.render_chunk=8192", "mesh.voxel=0.12", "threads=1", "output.eval_views=4",
+    "output.mesh_views=1",
 ]
 
 

@@ -70,3 +70,21 @@ def test_is_keyframe():
     assert is_keyframe(5, 0, 5, 100, 10)
     assert is_keyframe(7, 0, 5, 100, 10)  # frame 5 had no depth: the turn passed on
     assert np.isclose(kf(0).n_valid, INTR.width * INTR.height)
+
+
+def test_global_keyframes_reach_views_that_do_not_overlap():
+    kfs = [kf(0), kf(5, yaw=180.0), kf(10, yaw=180.0), kf(15), kf(20)]
+    cur = kf(25)
+    local = select_window(kfs, cur, 3, torch.Generator().manual_seed(0))
+    assert all(k.index not in (5, 10) for k in local)
+    seen_away = set()
+    for seed in range(8):
+        w = select_window(kfs, cur, 3, torch.Generator().manual_seed(seed), n_global=2)
+        idx = [k.index for k in w]
+        assert len(w) == 5 and len(set(idx)) == 5  # no keyframe twice
+        assert w[-1] is cur and idx[-2] == 20 and idx == sorted(idx[:-1]) + [25]
+        seen_away |= {i for i in idx if i in (5, 10)}
+    assert seen_away == {5, 10}  # the views that look away get revisited too
+    # more than there are: every keyframe once
+    w = select_window(kfs, cur, 3, torch.Generator().manual_seed(0), n_global=10)
+    assert sorted(k.index for k in w) == [0, 5, 10, 15, 20, 25]

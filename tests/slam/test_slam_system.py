@@ -74,8 +74,17 @@ def test_run_folder_has_all_outputs(seq_run):
     assert on_disk["errors"] == {}
     for key in ("ate_rmse_cm", "static_ate_cm"):
         assert np.isfinite(on_disk["trajectory"][key])
-    assert on_disk["image"]["reference_depth"] == "clean"
-    assert np.isfinite(on_disk["image"]["depth_l1_cm"]) and np.isfinite(on_disk["image"]["psnr_db"])
+    img = on_disk["image"]
+    assert img["reference_depth"] == "clean"
+    # the headline map figures: rendered without a prior at eval_views poses over the run
+    assert img["n_views"] == 4 and img["views"][0] == 0 and img["views"][-1] == len(ds) - 1
+    assert img["keyframe_views"] < img["n_views"]
+    for key in ("depth_l1_cm", "psnr_db", "mesh_depth_l1_cm", "mesh_hit_pct",
+                "depth_l1_guided_cm", "psnr_guided_db"):
+        assert np.isfinite(img[key]), key
+    assert 0 <= on_disk["mesh"]["floaters_pct"] <= 100
+    views = sorted((out / "mesh_views").glob("view_*.png"))
+    assert len(views) == 1 and cv2.imread(str(views[0])).shape == (60, 80, 3)
     t = on_disk["timing"]
     assert t["frames"] == len(ds) and t["tracking_ms_per_iter"] > 0 and t["mapping_ms_per_iter"] > 0
     ate = on_disk["trajectory"]["ate_rmse_cm"]

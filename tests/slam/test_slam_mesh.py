@@ -1,0 +1,58 @@
+import numpy as np
+import torch
+import trimesh
+
+from neslam.geometry import Intrinsics
+from neslam.slam.keyframes import Keyframe
+from neslam.slam.mesh import extract_mesh, small_components
+
+CAM = Intrinsics(40.0, 40.0, 19.5, 14.5, 40, 30)
+
+
+class WallAndBlob:
+    """A field whose SDF has the wall the camera saw (solid beyond z = 2) and a sphere of
+    radius 0.2 floating at z = 1, in space the camera saw through."""
+
+    def __init__(self):
+        self.bounds = torch.tensor([[-2.0, -2.0, 0.2], [2.0, 2.0, 2.6]])
+
+    def sdf(self, x, chunk=65536):
+        wall = 2.0 - x[:, 2]
+        blob = (x - x.new_tensor([0.0, 0.0, 1.0])).norm(dim=-1) - 0.2
+        return torch.minimum(wall, blob)
+
+    def color(self, x, chunk=65536):
+        return torch.full((x.shape[0], 3), 0.5)
+
+
+def keyframe():
+    H, W = CAM.height, CAM.width
+    depth = torch.full((H, W), 2.0)
+    depth[:2, :2] = 0.5  # a near reading in a corner: the extraction box reaches z = 0.5
+    return Keyframe(0, 0.0, torch.zeros(H, W, 3), depth, torch.full((H, W), 0.01),
+                    torch.eye(4), CAM)
+
+
+def test_extract_mesh_removes_what_the_camera_saw_through():
+    kfs = [keyframe()]
+    raw = extract_mesh(WallAndBlob(), kfs, voxel=0.04, free_space_tol=0.0)
+    stats: dict = {}
+    clean = extract_mesh(WallAndBlob(), kfs, voxel=0.04, free_space_tol=0.05, stats=stats)
+    z_raw, z = raw.vertices[:, 2], clean.vertices[:, 2]
+    assert (z_raw < 1.5).any()  # without the test the floating sphere is there
+    assert (z > 1.9).all() and len(clean.faces) > 0  # with it, only the wall is left
+    assert stats["floaters"] > 0 and stats["marching_cubes"] >= len(raw.faces)
+    assert len(clean.faces) == stats["marching_cubes"] - stats["unseen"] - stats["floaters"] \
+        - stats["small_components"]
+
+
+def test_small_components_against_a_count_of_pieces():
+    big = trimesh.creation.icosphere(subdivisions=2)  # 320 faces
+    small = trimesh.creation.icosphere(subdivisions=0)  # 20 faces
+    small.apply_translation([5.0, 0.0, 0.0])
+    mesh = trimesh.util.concatenate([big, small])
+    drop = small_components(mesh.faces, 100)
+    assert drop.sum() == 20 and drop[len(big.faces):].all()
+    assert not small_components(mesh.faces, 0).any()
+    assert small_components(mesh.faces, 10_000).all()
+    assert small_components(np.zeros((0, 3), dtype=np.int64), 100).shape == (0,)
