@@ -48,6 +48,8 @@ class FieldConfig:
     # Depth L1 16.3 -> 20.6 cm on tum_fr1_rpy_200 and 2.3 -> 3.4 cm on the synthetic room
     free_space_init: bool = False
     margin: float = 0.5
+    # the scene bounds grow in steps of this (metres): every finer grid covers just them
+    bounds_step: float = 0.5
     max_extent: float = 100.0
     seed: int = 0
 
@@ -56,7 +58,7 @@ class FieldConfig:
 
     def validate(self) -> None:
         for name in ("voxel_coarse", "voxel_mid", "voxel_fine", "voxel_color", "beta_init",
-                     "beta_min", "truncation", "max_extent"):
+                     "beta_min", "truncation", "max_extent", "bounds_step"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(name, f"must be a finite number > 0, got {v!r}")

@@ -57,11 +57,12 @@ class NeuralField(nn.Module):
             raise ShapeError("NeuralField needs bounds (2, 3); use NeuralField.from_points")
         b = torch.as_tensor(bounds, dtype=torch.float32).detach().cpu()
         self._check_bounds(b)
-        b = snap_bounds(b, cfg.voxel_coarse)
+        b = snap_bounds(b, cfg.bounds_step)
         self.register_buffer("_bounds", b)
         self._gen = torch.Generator().manual_seed(cfg.seed)
         self.grids = nn.ModuleDict({
-            lvl: FeatureGrid(cfg.voxel(lvl), cfg.channels, b, cfg.grid_init_std, self._gen)
+            lvl: FeatureGrid(cfg.voxel(lvl), cfg.channels, self._grid_bounds(lvl, b),
+                             cfg.grid_init_std, self._gen)
             for lvl in STAGES
         })
         self.decoders = build_geometry_decoders(cfg)
@@ -100,9 +101,14 @@ class NeuralField(nn.Module):
                 f"{self.cfg.max_extent} m (outlier depth or a diverged pose?)"
             )
 
+    def _grid_bounds(self, level: str, b: torch.Tensor) -> torch.Tensor:
+        # the coarse grid spans whole coarse voxels; the finer ones only the bounds (snapped
+        # to cfg.bounds_step), which is 2-3x less memory and optimiser work per step
+        return snap_bounds(b, self.cfg.voxel_coarse) if level == "coarse" else b
+
     @property
     def bounds(self) -> torch.Tensor:
-        """World AABB ``(2, 3)``."""
+        """World AABB ``(2, 3)`` (multiples of ``cfg.bounds_step``); outside is empty space."""
         return self._bounds
 
     def effective_beta(self) -> torch.Tensor:
@@ -124,11 +130,11 @@ class NeuralField(nn.Module):
         hi = torch.maximum(self._bounds[1], need[1])
         if torch.equal(lo, self._bounds[0]) and torch.equal(hi, self._bounds[1]):
             return False
-        new = snap_bounds(torch.stack([lo, hi]).cpu(), self.cfg.voxel_coarse)
+        new = snap_bounds(torch.stack([lo, hi]).cpu(), self.cfg.bounds_step)
         self._check_bounds(new)
         changed = False
-        for grid in self.grids.values():
-            changed |= grid.reallocate(new, self._gen)
+        for lvl, grid in self.grids.items():
+            changed |= grid.reallocate(self._grid_bounds(lvl, new), self._gen)
         self._bounds = new.to(self._bounds.device)
         return changed
 

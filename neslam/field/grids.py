@@ -57,16 +57,35 @@ def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     value is returned (callers mask such points).
 
     The same values and derivatives as ``F.grid_sample(..., align_corners=True,
-    padding_mode="border")``, written as a weighted sum of the 8 cell corners: on the CPU the
-    backward of ``grid_sample`` scatters point by point and took ~60 % of a mapping step.
-    The sum is ``F.embedding_bag`` with per-corner weights (one fused kernel each way); under
+    padding_mode="border")``. This layout is copied to channel-last on every call;
+    :class:`FeatureGrid` stores its features channel-last and calls :func:`trilinear_table`.
+    """
+    if volume.dim() != 5 or volume.shape[0] != 1:
+        raise ShapeError(f"volume must be (1, C, Dz, Dy, Dx), got {tuple(volume.shape)}")
+    C = volume.shape[1]
+    dz, dy, dx = volume.shape[-3:]
+    return trilinear_table(volume.reshape(C, -1).t().contiguous(), (dx, dy, dz), u)
+
+
+def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
+                    u: torch.Tensor) -> torch.Tensor:
+    """Trilinear lookup in a channel-last grid: ``table`` ``(Dz * Dy * Dx, C)`` (row of vertex
+    ``(x, y, z)`` = ``(z * Dy + y) * Dx + x``), ``dims = (Dx, Dy, Dz)``, vertex coordinates
+    ``u`` ``(N, 3)`` -> ``(N, C)``; border values outside, as :func:`trilinear`.
+
+    Written as a weighted sum of the 8 cell corners: on the CPU the backward of
+    ``grid_sample`` scatters point by point and took ~60 % of a mapping step. The sum is
+    ``F.embedding_bag`` with per-corner weights (one fused kernel each way); under
     :func:`twice_differentiable` it is an explicit gather and product instead, slower but
     differentiable to any order.
     """
     if u.dim() != 2 or u.shape[-1] != 3:
         raise ShapeError(f"trilinear query must be (N, 3), got {tuple(u.shape)}")
-    C = volume.shape[1]
-    dz, dy, dx = volume.shape[-3:]
+    dx, dy, dz = dims
+    if table.dim() != 2 or table.shape[0] != dx * dy * dz:
+        raise ShapeError(f"table must be ({dx * dy * dz}, C) for dims {dims}, got "
+                         f"{tuple(table.shape)}")
+    C = table.shape[1]
     hi = u.new_tensor([dx - 1, dy - 1, dz - 1])
     u = torch.minimum(torch.maximum(u, torch.zeros_like(hi)), hi)
     # the cell's first corner; clamped so a point on the last vertex uses the last cell
@@ -76,8 +95,6 @@ def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     base = (i0[:, 2] * dy + i0[:, 1]) * dx + i0[:, 0]
     offs = torch.tensor([(z * dy + y) * dx + x for x, y, z in _CORNERS], device=u.device)
     idx = base[:, None] + offs  # (N, 8)
-    # channel-last copy: each corner is then one contiguous row of C features
-    table = volume.reshape(C, -1).t().contiguous()
     fx, fy, fz = f.unbind(-1)
     wx = torch.stack([1 - fx, fx], -1)
     wy = torch.stack([1 - fy, fy], -1)
@@ -92,7 +109,8 @@ def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
 
 
 class FeatureGrid(nn.Module):
-    """A ``(1, C, Dz, Dy, Dx)`` parameter volume with voxel size ``voxel`` (metres)."""
+    """A ``(Dz, Dy, Dx, C)`` parameter volume (channel-last, so a lookup reads it in place)
+    with voxel size ``voxel`` (metres)."""
 
     def __init__(
         self,
@@ -110,24 +128,26 @@ class FeatureGrid(nn.Module):
         self.register_buffer("index0", torch.tensor(i0, dtype=torch.int64), persistent=True)
         # feature of never-observed space: new vertices start at fill + noise
         self.register_buffer("fill", torch.zeros(self.channels), persistent=True)
-        self.feat = nn.Parameter(self._random((self.channels, *dims[::-1]), generator))
+        self.feat = nn.Parameter(self._random(dims[::-1], generator))
 
-    def _random(self, shape, generator) -> torch.Tensor:
-        # Drawn on the CPU so the initial map is identical on every device for one seed.
-        noise = (torch.randn((1, *shape), generator=generator) * self.init_std).float()
-        return noise + self.fill.detach().cpu().float().view(1, -1, 1, 1, 1)
+    def _random(self, zyx, generator) -> torch.Tensor:
+        """``(Dz, Dy, Dx, C)`` fill + noise, drawn on the CPU so the initial map is identical
+        on every device for one seed (in channel-first order, as it always was)."""
+        noise = (torch.randn((self.channels, *zyx), generator=generator) * self.init_std)
+        noise = noise.float().permute(1, 2, 3, 0).contiguous()
+        return noise + self.fill.detach().cpu().float()
 
     @torch.no_grad()
     def set_fill(self, fill: torch.Tensor) -> None:
         """Make ``fill (C,)`` the feature of unobserved space, here and in future growth."""
         delta = fill.to(self.fill) - self.fill
         self.fill.copy_(fill.to(self.fill))
-        self.feat.add_(delta.view(1, -1, 1, 1, 1).to(self.feat))
+        self.feat.add_(delta.to(self.feat))
 
     @property
     def dims(self) -> tuple[int, int, int]:
         """Vertex counts ``(Dx, Dy, Dz)``."""
-        dz, dy, dx = self.feat.shape[-3:]
+        dz, dy, dx = self.feat.shape[:3]
         return dx, dy, dz
 
     @property
@@ -147,7 +167,8 @@ class FeatureGrid(nn.Module):
         """Features ``(N, C)`` at world points ``(N, 3)``."""
         if x.dim() != 2 or x.shape[-1] != 3:
             raise ShapeError(f"grid query points must be (N, 3), got {tuple(x.shape)}")
-        return trilinear(self.feat, self.vertex_coords(x))
+        return trilinear_table(self.feat.view(-1, self.channels), self.dims,
+                               self.vertex_coords(x))
 
     @torch.no_grad()
     def reallocate(self, bounds: torch.Tensor, generator: torch.Generator | None = None) -> bool:
@@ -164,10 +185,10 @@ class FeatureGrid(nn.Module):
         dims = [h - l for h, l in zip(hi, lo)]
         if lo == old_i0 and dims == old_dims:
             return False
-        new = self._random((self.channels, *dims[::-1]), generator).to(self.feat.device)
+        new = self._random(dims[::-1], generator).to(self.feat.device)
         ox, oy, oz = (a - b for a, b in zip(old_i0, lo))
         dx, dy, dz = old_dims
-        new[..., oz:oz + dz, oy:oy + dy, ox:ox + dx] = self.feat.data
+        new[oz:oz + dz, oy:oy + dy, ox:ox + dx] = self.feat.data
         self.feat = nn.Parameter(new.to(self.feat.dtype), requires_grad=self.feat.requires_grad)
         self.index0 = torch.tensor(lo, dtype=torch.int64, device=self.index0.device)
         return True

@@ -21,6 +21,7 @@ leaves a half-written output.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -205,6 +206,15 @@ def render_indices(indices: list[int], keyframe_indices: set[int], n: int) -> li
     return sorted({held[p] for p in pos})
 
 
+@contextlib.contextmanager
+def _timed(parts: dict, name: str):
+    t = time.perf_counter()
+    try:
+        yield
+    finally:
+        parts[name] = time.perf_counter() - t
+
+
 def frame_intrinsics(dataset):
     """The intrinsics of the dataset's frames (of the first frame when it has none itself)."""
     intr = getattr(dataset, "intrinsics", None)
@@ -333,6 +343,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
 
     cfg, st, out = slam.cfg, slam.state, slam.out
     t0 = time.perf_counter()
+    parts: dict = {}  # seconds of each part of the finish
     metrics: dict = {"dataset": str(getattr(dataset, "root", "")), "kind": cfg.dataset,
                      "mapping_only": cfg.mapping_only, "errors": {}}
     metrics["tracking"] = {
@@ -359,34 +370,38 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     mesh = trimesh.Trimesh()
     if cfg.output.mesh and slam.field is not None:
         stats: dict = {}
-        try:
-            mesh = extract_mesh(slam.field, st.keyframes, cfg.mesh.voxel, cfg.mesh.cull,
-                                cfg.mesh.depth_tol, cfg.mesh.chunk, cfg.mesh.free_space_tol,
-                                cfg.mesh.min_component, stats)
-        except Exception as e:  # noqa: BLE001 - recorded, the rest of the outputs still matter
-            metrics["errors"]["mesh"] = f"{type(e).__name__}: {e}"
+        with _timed(parts, "mesh"):
+            try:
+                mesh = extract_mesh(slam.field, st.keyframes, cfg.mesh.voxel, cfg.mesh.cull,
+                                    cfg.mesh.depth_tol, cfg.mesh.chunk, cfg.mesh.free_space_tol,
+                                    cfg.mesh.min_component, stats)
+            except Exception as e:  # noqa: BLE001 - recorded, the rest of the outputs still matter
+                metrics["errors"]["mesh"] = f"{type(e).__name__}: {e}"
         out.write_mesh(mesh)
         metrics["mesh"] = {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)),
                            "faces_removed": stats}
         if len(mesh.faces):
-            try:
-                metrics["mesh"]["floaters_pct"] = mesh_floaters(
-                    mesh, st.keyframes, cfg.output.floater_tol, cfg.seed)
-                out.write_mesh_views(mesh, mesh_view_poses(
-                    [st.poses[k].numpy() for k in range(len(st.poses))], mesh,
-                    cfg.output.mesh_views), frame_intrinsics(dataset))
-            except Exception as e:  # noqa: BLE001
-                metrics["errors"]["mesh_views"] = f"{type(e).__name__}: {e}"
+            with _timed(parts, "mesh_views"):
+                try:
+                    metrics["mesh"]["floaters_pct"] = mesh_floaters(
+                        mesh, st.keyframes, cfg.output.floater_tol, cfg.seed)
+                    out.write_mesh_views(mesh, mesh_view_poses(
+                        [st.poses[k].numpy() for k in range(len(st.poses))], mesh,
+                        cfg.output.mesh_views), frame_intrinsics(dataset))
+                except Exception as e:  # noqa: BLE001
+                    metrics["errors"]["mesh_views"] = f"{type(e).__name__}: {e}"
 
     if slam.field is not None and st.poses:
-        try:
-            metrics["image"] = map_metrics(slam, dataset, mesh)
-        except Exception as e:  # noqa: BLE001
-            metrics["errors"]["image"] = f"{type(e).__name__}: {e}"
-        try:
-            metrics.setdefault("image", {}).update(guided_render_metrics(slam, dataset))
-        except Exception as e:  # noqa: BLE001
-            metrics["errors"]["image_guided"] = f"{type(e).__name__}: {e}"
+        with _timed(parts, "map_metrics"):
+            try:
+                metrics["image"] = map_metrics(slam, dataset, mesh)
+            except Exception as e:  # noqa: BLE001
+                metrics["errors"]["image"] = f"{type(e).__name__}: {e}"
+        with _timed(parts, "guided_renders"):
+            try:
+                metrics.setdefault("image", {}).update(guided_render_metrics(slam, dataset))
+            except Exception as e:  # noqa: BLE001
+                metrics["errors"]["image_guided"] = f"{type(e).__name__}: {e}"
 
     have_gt = np.isfinite(gt.reshape(len(gt), -1)).all(1)
     if have_gt.sum() >= 3 and len(st.poses) >= 3:
@@ -398,12 +413,13 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
             metrics["errors"]["trajectory"] = f"{type(e).__name__}: {e}"
     gt_mesh = Path(getattr(dataset, "root", "")) / "mesh.ply"
     if gt_mesh.is_file() and len(mesh.faces) and have_gt.any():
-        try:
-            poses = gt[have_gt][:: max(1, int(have_gt.sum()) // 50)]
-            metrics["reconstruction"] = reconstruction_metrics(
-                gt_mesh, mesh, poses, dataset.intrinsics, seed=cfg.seed)
-        except Exception as e:  # noqa: BLE001
-            metrics["errors"]["reconstruction"] = f"{type(e).__name__}: {e}"
+        with _timed(parts, "reconstruction"):
+            try:
+                poses = gt[have_gt][:: max(1, int(have_gt.sum()) // 50)]
+                metrics["reconstruction"] = reconstruction_metrics(
+                    gt_mesh, mesh, poses, dataset.intrinsics, seed=cfg.seed)
+            except Exception as e:  # noqa: BLE001
+                metrics["errors"]["reconstruction"] = f"{type(e).__name__}: {e}"
     kp = getattr(slam, "keypoints", None)
     if kp is not None and kp.refinements:
         # the detector as refinement left it: reusable with KeypointNet.load
@@ -415,6 +431,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
             metrics["errors"]["keypoint_net"] = f"{type(e).__name__}: {e}"
     metrics["timing"] = slam.timings(wall)
     metrics["timing"]["finish_s"] = time.perf_counter() - t0
+    metrics["timing"]["finish_parts_s"] = parts
     out.write_metrics(metrics)
     for name, err in metrics["errors"].items():
         out.log(f"WARNING {name}: {err}")

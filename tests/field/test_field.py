@@ -33,7 +33,15 @@ def test_bounds_snapped_and_outside_is_empty_space():
     field = NeuralField(FieldConfig(), BOUNDS)
     b = field.bounds
     assert torch.all(b[0] <= BOUNDS[0]) and torch.all(b[1] >= BOUNDS[1])
-    assert torch.allclose(b / 2.0, (b / 2.0).round())  # multiples of the coarse voxel
+    step = field.cfg.bounds_step
+    assert torch.allclose(b / step, (b / step).round())  # multiples of the bounds step
+    assert (b[1] - b[0] < BOUNDS[1] - BOUNDS[0] + 2 * step).all()
+    # the coarse grid spans whole coarse voxels, the finer ones just the bounds
+    for lvl, grid in field.grids.items():
+        lo, hi = grid.origin, grid.extent_max
+        assert torch.all(lo <= b[0] + 1e-5) and torch.all(hi >= b[1] - 1e-5)
+        if lvl != "coarse":
+            assert torch.all(hi - lo < b[1] - b[0] + 2 * grid.voxel)
     far = torch.tensor([[50.0, 0.0, 0.0], [0.0, -30.0, 1.0]])
     q = field.query(far, "color")
     assert torch.all(q["sdf"] == field.cfg.truncation)

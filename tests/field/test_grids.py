@@ -99,7 +99,7 @@ def test_grid_vertices_lie_on_world_lattice():
     assert torch.allclose(ratio, ratio.round(), atol=1e-5)
     # A feature stored at a vertex is returned exactly at that world point.
     with torch.no_grad():
-        g.feat[0, :, 1, 2, 3] = torch.tensor([5.0, -7.0])
+        g.feat[1, 2, 3, :] = torch.tensor([5.0, -7.0])
     x = g.origin + torch.tensor([3, 2, 1]) * 0.25
     assert torch.allclose(g(x[None])[0], torch.tensor([5.0, -7.0]), atol=1e-5)
 
@@ -124,3 +124,18 @@ def test_reallocation_preserves_features_at_old_points():
     torch.testing.assert_close(after, before, atol=2e-5, rtol=0)
     # Already covered: nothing changes.
     assert not g.reallocate(bounds)
+
+
+def test_feature_grid_reads_its_channel_last_volume_like_grid_sample():
+    bounds = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.6, 0.9]])
+    g = FeatureGrid(0.2, 3, bounds, init_std=1.0, generator=torch.Generator().manual_seed(2))
+    dx, dy, dz = g.dims
+    assert g.feat.shape == (dz, dy, dx, 3) and g.feat.is_contiguous()
+    x = torch.rand(200, 3) * (g.extent_max - g.origin) + g.origin
+    got = g(x)
+    ref = grid_sample_trilinear(g.feat.permute(3, 0, 1, 2)[None], g.vertex_coords(x))
+    torch.testing.assert_close(got, ref, atol=1e-5, rtol=0)
+    w = torch.randn_like(got)
+    (ga,) = torch.autograd.grad((got * w).sum(), g.feat)
+    (gb,) = torch.autograd.grad((ref * w).sum(), g.feat)
+    torch.testing.assert_close(ga, gb, atol=1e-5, rtol=0)
