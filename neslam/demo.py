@@ -47,11 +47,13 @@ def _headline(m: dict) -> dict:
         if key in rec:
             out[name] = rec[key]
     img = m.get("image", {})
-    if "depth_l1_cm" in img:
+    if "depth_l1_cm" in img:  # rendered from the map alone at poses spread over the run
         out["Depth L1 [cm]"] = img["depth_l1_cm"]
         out["PSNR [dB]"] = img.get("psnr_db")
+    if "floaters_pct" in m.get("mesh", {}):
+        out["mesh floaters [%]"] = m["mesh"]["floaters_pct"]
     if "timing" in m:
-        out["s / frame"] = m["timing"].get("s_per_frame")
+        out["s / frame"] = m["timing"].get("run_s_per_frame", m["timing"].get("s_per_frame"))
     return out
 
 

@@ -29,6 +29,16 @@ class FieldConfig:
     voxel_fine: float = 0.16
     voxel_color: float = 0.16
     channels: int = 32
+    color_channels: int = 0  # channels of the colour grid; 0 = `channels`
+    # "grid": a dense grid of voxel_color; "hash": a multi-resolution hash encoding
+    # (neslam.field.hashgrid) of hash_levels levels from hash_coarsest to hash_finest metres,
+    # 2^hash_log2_table rows of hash_features channels each
+    color_encoding: str = "grid"
+    hash_levels: int = 8
+    hash_features: int = 2
+    hash_log2_table: int = 16
+    hash_coarsest: float = 0.16
+    hash_finest: float = 0.02
     hidden: int = 32
     n_layers: int = 5
     skip: int = 2
@@ -68,10 +78,34 @@ class FieldConfig:
                 raise ConfigError(name, f"must be an integer >= 1, got {v!r}")
         if not (isinstance(self.skip, int) and -1 <= self.skip < self.n_layers):
             raise ConfigError("skip", f"must be -1 (none) or in [0, n_layers), got {self.skip!r}")
+        if self.color_encoding not in ("grid", "hash"):
+            raise ConfigError("color_encoding", f"must be 'grid' or 'hash', got "
+                                                f"{self.color_encoding!r}")
+        for name in ("hash_levels", "hash_features"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 1 <= v <= 64):
+                raise ConfigError(name, f"must be an integer in [1, 64], got {v!r}")
+        if not (isinstance(self.hash_log2_table, int) and 4 <= self.hash_log2_table <= 26):
+            raise ConfigError("hash_log2_table", f"must be an integer in [4, 26], got "
+                                                 f"{self.hash_log2_table!r}")
+        if not (0 < self.hash_finest <= self.hash_coarsest < math.inf):
+            raise ConfigError("hash_finest", f"must satisfy 0 < hash_finest <= hash_coarsest, "
+                                             f"got {self.hash_finest}, {self.hash_coarsest}")
+        if not (isinstance(self.color_channels, int) and self.color_channels >= 0):
+            raise ConfigError("color_channels", f"must be an integer >= 0, got "
+                                                f"{self.color_channels!r}")
         if self.margin < 0 or self.grid_init_std < 0:
             raise ConfigError("margin", "margin and grid_init_std must be >= 0")
         if self.beta_min >= self.beta_init:
             raise ConfigError("beta_min", f"must be < beta_init={self.beta_init}")
+
+    def grid_channels(self, level: str) -> int:
+        """Feature channels of the grid of ``level``."""
+        if level == "color" and self.color_encoding == "hash":
+            return self.hash_levels * self.hash_features
+        if level == "color" and self.color_channels > 0:
+            return self.color_channels
+        return self.channels
 
     def voxel(self, level: str) -> float:
         if level not in STAGES:

@@ -69,7 +69,7 @@ class ColorDecoder(nn.Module):
         self.pe = GaussianFourierFeatures(
             cfg.fourier_features, cfg.color_fourier_scale, cfg.fourier_seed + 3
         )
-        in_dim = self.pe.out_dim + 3 * cfg.hidden + cfg.channels
+        in_dim = self.pe.out_dim + 3 * cfg.hidden + cfg.grid_channels("color")
         self.mlp = SkipMLP(in_dim, cfg.hidden, cfg.color_layers, cfg.skip, 3)
 
     def forward(self, x, z0, z1, z2, feat) -> torch.Tensor:

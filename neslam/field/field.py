@@ -16,6 +16,7 @@ from neslam.field.config import STAGES, FieldConfig
 from neslam.field.decoders import ColorDecoder, build_geometry_decoders
 from neslam.field.density import effective_beta
 from neslam.field.grids import FeatureGrid
+from neslam.field.hashgrid import HashGrid
 
 WEIGHTS_PATH = Path(__file__).resolve().parents[1] / "weights" / "geometry_decoders.pt"
 QUERY_STAGES = ("mid", "fine", "color")
@@ -61,10 +62,14 @@ class NeuralField(nn.Module):
         self.register_buffer("_bounds", b)
         self._gen = torch.Generator().manual_seed(cfg.seed)
         self.grids = nn.ModuleDict({
-            lvl: FeatureGrid(cfg.voxel(lvl), cfg.channels, self._grid_bounds(lvl, b),
+            lvl: FeatureGrid(cfg.voxel(lvl), cfg.grid_channels(lvl), self._grid_bounds(lvl, b),
                              cfg.grid_init_std, self._gen)
-            for lvl in STAGES
+            for lvl in STAGES if lvl != "color" or cfg.color_encoding == "grid"
         })
+        if cfg.color_encoding == "hash":
+            self.grids["color"] = HashGrid(cfg.hash_levels, cfg.hash_features,
+                                           cfg.hash_log2_table, cfg.hash_coarsest,
+                                           cfg.hash_finest, generator=self._gen)
         self.decoders = build_geometry_decoders(cfg)
         self.color_decoder = ColorDecoder(cfg)
         # Unconstrained; the density uses |beta| + beta_min (see effective_beta).

@@ -94,7 +94,8 @@ def summary(metrics: dict) -> dict:
             if isinstance(v, float):
                 keep[k] = round(v, 3)
     t = metrics.get("timing", {})
-    for k in ("s_per_frame", "tracking_ms_per_iter", "mapping_ms_per_iter", "peak_rss_mb"):
+    for k in ("s_per_frame", "run_s_per_frame", "tracking_ms_per_iter", "mapping_ms_per_iter",
+              "peak_rss_mb"):
         if k in t:
             keep[k] = round(t[k], 2)
     keep["tracking_failures"] = metrics.get("tracking", {}).get("failures", 0)

@@ -294,15 +294,16 @@ class OutputConfig:
     # eval_passes coarse-to-fine passes of eval_strat + eval_surface samples per ray
     eval_views: int = 50
     eval_step: int = 8
-    eval_strat: int = 32
+    eval_strat: int = 16
     eval_surface: int = 16
     eval_passes: int = 2
     floater_tol: float = 0.05  # metres in front of an observed depth that count as floater
     n_renders: int = 3  # frames rendered (unguided) into renders/
     render_step: int = 2  # pixel step of those renders
     mesh_views: int = 4  # PNG pictures of the mesh in mesh_views/
-    # the *_guided figures: full-size renders of the n_renders frames whose samples follow
-    # the frame's own depth prior (render_strat stratified + render_surface around it)
+    # the *_guided figures: renders of the n_renders frames (every render_step-th pixel)
+    # whose samples follow the frame's own depth prior (render_strat stratified +
+    # render_surface around it)
     render_strat: int = 8
     render_surface: int = 16
     render_chunk: int = 4096

@@ -270,8 +270,9 @@ def map_metrics(slam, dataset, mesh) -> dict:
 
 
 def guided_render_metrics(slam, dataset) -> dict:
-    """Depth L1 / PSNR of full-size renders whose samples follow the frame's own depth prior
-    (``*_guided``): how well the map fits the depth it was given, not a map figure."""
+    """Depth L1 / PSNR of renders (every ``output.render_step``-th pixel) whose samples follow
+    the frame's own depth prior (``*_guided``): how well the map fits the depth it was given,
+    not a map figure."""
     import torch
 
     from neslam.render import render_image
@@ -281,19 +282,21 @@ def guided_render_metrics(slam, dataset) -> dict:
     pos_of = {idx: k for k, idx in enumerate(st.indices)}
     frames = render_indices(st.indices, kf_idx, cfg.output.n_renders)
     renders = []
+    s = cfg.output.render_step
+    o = s // 2
     for i in frames:
         frame = dataset[i]
-        D, S = slam.depth_prior(frame)
-        r = render_image(slam.field, st.poses[pos_of[i]].float(), frame.intrinsics,
-                         cfg.render.near, cfg.render.far, chunk=cfg.output.render_chunk,
-                         prior_depth=torch.as_tensor(D).float(),
-                         prior_std=torch.clamp(torch.as_tensor(S).float(),
-                                               min=cfg.render.surface_std_min),
+        D, S = (torch.as_tensor(v).float()[o::s, o::s] for v in slam.depth_prior(frame))
+        r = render_image(slam.field, st.poses[pos_of[i]].float(),
+                         frame.intrinsics.subsample(s), cfg.render.near, cfg.render.far,
+                         chunk=cfg.output.render_chunk, prior_depth=D,
+                         prior_std=torch.clamp(S, min=cfg.render.surface_std_min),
                          n_strat=cfg.output.render_strat,
                          n_surface=cfg.output.render_surface)
         ref = frame.depth_clean if frame.depth_clean is not None else frame.depth
         renders.append({"color": r["color"].cpu().numpy(), "depth": r["depth"].cpu().numpy(),
-                        "ref_color": frame.color, "ref_depth": np.nan_to_num(ref)})
+                        "ref_color": frame.color[o::s, o::s],
+                        "ref_depth": np.nan_to_num(ref)[o::s, o::s]})
     if not renders:
         return {}
     m = image_metrics(renders)
@@ -432,6 +435,12 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     metrics["timing"] = slam.timings(wall)
     metrics["timing"]["finish_s"] = time.perf_counter() - t0
     metrics["timing"]["finish_parts_s"] = parts
+    begin = getattr(slam, "_t_begin", None)
+    if begin is not None:
+        # set-up, frame loop and this finish: what a user waits for, less the imports
+        run_s = time.perf_counter() - begin
+        metrics["timing"]["run_s"] = run_s
+        metrics["timing"]["run_s_per_frame"] = run_s / max(len(st.poses), 1)
     out.write_metrics(metrics)
     for name, err in metrics["errors"].items():
         out.log(f"WARNING {name}: {err}")

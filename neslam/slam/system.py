@@ -196,6 +196,7 @@ class NeSLAM:
     # --- the run -----------------------------------------------------------------------------
     def run(self, dataset: RGBDDataset, out_dir: str | Path) -> dict:
         cfg = self.cfg
+        self._t_begin = time.perf_counter()
         if len(dataset) == 0:
             raise DataError("dataset has no frames", getattr(dataset, "root", None))
         if cfg.dataset == "auto":

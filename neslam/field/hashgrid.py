@@ -1,0 +1,91 @@
+"""Multi-resolution hash encoding of world points (Mueller et al. 2022, as Co-SLAM's colour).
+
+Level ``l`` has a world-anchored lattice of voxel ``v_l`` (geometric from ``coarsest`` to
+``finest``); vertex ``(i, j, k)`` reads row ``h(i, j, k) mod T`` of that level's table of ``T``
+rows. A point's feature at a level is the trilinear blend of its cell's 8 vertex rows; the
+levels are concatenated. The lattice needs no bounds, so the map grows without reallocation,
+and memory is ``levels * T * features`` floats whatever the scene size: fine colour detail (a
+few cm) at a cost a dense grid of that voxel could not pay on a CPU.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from neslam.errors import ShapeError
+
+# the spatial hash primes of Teschner et al. 2003 (Instant-NGP's choice), first one 1
+_PRIMES = (1, 2654435761, 805459861)
+_CORNERS = [(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
+
+
+def level_voxels(levels: int, coarsest: float, finest: float) -> list[float]:
+    """Voxel sizes of the ``levels`` levels, geometric from ``coarsest`` to ``finest``."""
+    if levels == 1:
+        return [float(finest)]
+    r = (finest / coarsest) ** (1.0 / (levels - 1))
+    return [float(coarsest * r ** i) for i in range(levels)]
+
+
+def hash_rows(ijk: torch.Tensor, table_size: int) -> torch.Tensor:
+    """Rows ``(...,)`` of integer vertices ``ijk`` ``(..., 3)`` (int64) in a table of
+    ``table_size`` rows: XOR of coordinate times prime, modulo the size."""
+    h = ijk[..., 0] * _PRIMES[0]
+    h = torch.bitwise_xor(h, ijk[..., 1] * _PRIMES[1])
+    h = torch.bitwise_xor(h, ijk[..., 2] * _PRIMES[2])
+    return torch.remainder(h, table_size)
+
+
+class HashGrid(nn.Module):
+    """``levels`` hashed lattices of ``features`` channels each; ``forward`` maps world points
+    ``(N, 3)`` to ``(N, levels * features)``. All tables are one ``(levels * T, features)``
+    parameter ``feat`` (level ``l`` owns rows ``[l T, (l + 1) T)``), read by one fused
+    ``F.embedding_bag`` per query."""
+
+    def __init__(self, levels: int = 8, features: int = 2, log2_table: int = 16,
+                 coarsest: float = 0.16, finest: float = 0.02, init_std: float = 1e-4,
+                 generator: torch.Generator | None = None):
+        super().__init__()
+        if levels < 1 or features < 1 or not 4 <= log2_table <= 26:
+            raise ValueError("HashGrid needs levels >= 1, features >= 1, 4 <= log2_table <= 26")
+        if not (0 < finest <= coarsest and math.isfinite(coarsest)):
+            raise ValueError(f"HashGrid voxels must satisfy 0 < finest <= coarsest, got "
+                             f"{finest}, {coarsest}")
+        self.levels, self.features, self.table_size = levels, features, 2 ** log2_table
+        self.voxels = level_voxels(levels, coarsest, finest)
+        self.register_buffer("inv_voxel", torch.tensor([1.0 / v for v in self.voxels]))
+        self.register_buffer("corners", torch.tensor(_CORNERS, dtype=torch.int64))
+        noise = torch.randn(levels * self.table_size, features, generator=generator) * init_std
+        self.feat = nn.Parameter(noise.float())
+
+    @property
+    def out_dim(self) -> int:
+        return self.levels * self.features
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Features ``(N, levels * features)`` at world points ``(N, 3)``."""
+        if x.dim() != 2 or x.shape[-1] != 3:
+            raise ShapeError(f"hash grid query points must be (N, 3), got {tuple(x.shape)}")
+        n, L = x.shape[0], self.levels
+        u = x[:, None, :] * self.inv_voxel.to(x)[None, :, None]  # (N, L, 3) lattice coords
+        i0 = u.detach().floor()
+        f = u - i0
+        ijk = i0.long()[:, :, None, :] + self.corners[None, None]  # (N, L, 8, 3)
+        rows = hash_rows(ijk, self.table_size)
+        rows = rows + (torch.arange(L, device=x.device) * self.table_size)[None, :, None]
+        fx, fy, fz = f.unbind(-1)  # (N, L) each
+        wx = torch.stack([1 - fx, fx], -1)
+        wy = torch.stack([1 - fy, fy], -1)
+        wz = torch.stack([1 - fz, fz], -1)
+        w = (wz[..., :, None, None] * wy[..., None, :, None] * wx[..., None, None, :])
+        out = F.embedding_bag(rows.reshape(n * L, 8), self.feat, mode="sum",
+                              per_sample_weights=w.reshape(n * L, 8).to(self.feat.dtype))
+        return out.view(n, L * self.features)
+
+    def reallocate(self, bounds=None, generator=None) -> bool:
+        """Nothing to grow: the lattices are unbounded (the FeatureGrid interface)."""
+        return False
