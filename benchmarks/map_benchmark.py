@@ -9,8 +9,8 @@ own rendered figures (Depth L1, PSNR, rendered from the field alone) come from i
 metrics.json. Writes ``OUT/results.json`` and ``OUT/results.md`` (means and spread over seeds)
 and a picture of each mesh (``OUT/<dataset>/seed<k>/{neslam,tsdf}_view.png``).
 
-    .venv/bin/python benchmarks/map_benchmark.py --synth 100 --data ../shared/data/tum_fr1_rpy_200 \\
-        --seeds 0 1 2 --out runs/map_bench
+    .venv/bin/python benchmarks/map_benchmark.py --synth 100 \\
+        --data ../shared/data/tum_fr1_rpy_200 --seeds 0 1 2 --out runs/map_bench
 """
 
 from __future__ import annotations
