@@ -2,7 +2,8 @@
 
 Uses the shared TUM fr1/rpy ground truth if present (else a generated circle), makes a noisy
 estimate in another world frame, and prints ATE / RPE / static-camera score, mesh accuracy /
-completion and depth L1 / PSNR. Offline, a few seconds:  python examples/metrics.py
+completion, the floater share of a mesh and depth L1 / PSNR. Offline, a few seconds:
+python examples/metrics.py
 """
 
 import os
@@ -13,8 +14,8 @@ import torch
 import trimesh
 
 from neslam.data.trajectory import read_tum_trajectory
-from neslam.eval import depth_l1_cm, evaluate_trajectory, mesh_metrics, psnr
-from neslam.geometry import make_pose, so3_exp
+from neslam.eval import depth_l1_cm, evaluate_trajectory, floater_share, mesh_metrics, psnr
+from neslam.geometry import Intrinsics, make_pose, so3_exp
 
 TUM = Path(os.environ.get("NESLAM_TUM_RPY", Path(__file__).resolve().parents[2] / "shared"
                           / "data" / "tum_fr1_rpy_200"))
@@ -66,6 +67,17 @@ def main() -> None:
     m = mesh_metrics(gt_mesh, rec_mesh, n_points=50_000)
     print(f"mesh (unit cube vs sphere r=0.6): accuracy {m['accuracy_cm']:.2f} cm, "
           f"completion {m['completion_cm']:.2f} cm, ratio {m['completion_ratio']:.1f} %")
+
+    # a camera saw a wall 2 m away; the mesh has that wall and a blob 1 m in front of it
+    wall = trimesh.creation.box(extents=(2.0, 2.0, 1e-3))
+    wall.apply_translation([0.0, 0.0, 2.0])
+    blob = trimesh.creation.icosphere(subdivisions=2, radius=0.2)
+    blob.apply_translation([0.0, 0.0, 1.0])
+    cam = Intrinsics(80.0, 80.0, 79.5, 59.5, 160, 120)
+    share = floater_share(trimesh.util.concatenate([wall, blob]), np.eye(4)[None],
+                          np.full((1, 120, 160), 2.0), cam)
+    print(f"floaters: {share:.1f} % of the mesh area lies in space the camera saw through "
+          f"(the blob: {100 * blob.area / (blob.area + wall.area):.1f} % of the area)")
 
     depth = rng.uniform(0.5, 3.0, size=(120, 160))
     depth[:10] = 0.0  # a band without sensor readings is ignored

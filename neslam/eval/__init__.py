@@ -4,6 +4,7 @@ Pure math lives in :mod:`trajectory`, :mod:`reconstruction` and :mod:`image`; fi
 and the ``neslam eval`` command in :mod:`cli`.
 """
 
+from neslam.eval.floaters import floater_share
 from neslam.eval.image import depth_l1_cm, psnr
 from neslam.eval.reconstruction import load_mesh, mesh_metrics
 from neslam.eval.trajectory import (
@@ -16,6 +17,7 @@ from neslam.eval.trajectory import (
 )
 
 __all__ = [
-    "align_trajectory", "associate", "ate", "depth_l1_cm", "evaluate_trajectory", "load_mesh",
+    "align_trajectory", "associate", "ate", "depth_l1_cm", "evaluate_trajectory",
+    "floater_share", "load_mesh",
     "mesh_metrics", "psnr", "rpe", "static_camera_ate",
 ]

@@ -30,12 +30,12 @@ class FieldConfig:
     voxel_color: float = 0.16
     channels: int = 32
     color_channels: int = 0  # channels of the colour grid; 0 = `channels`
-    # "grid": a dense grid of voxel_color; "hash": a multi-resolution hash encoding
-    # (neslam.field.hashgrid) of hash_levels levels from hash_coarsest to hash_finest metres,
-    # 2^hash_log2_table rows of hash_features channels each
-    color_encoding: str = "grid"
-    hash_levels: int = 8
-    hash_features: int = 2
+    # "hash": a multi-resolution hash encoding (neslam.field.hashgrid) of hash_levels levels
+    # from hash_coarsest to hash_finest metres, 2^hash_log2_table rows of hash_features
+    # channels each; "grid": a dense grid of voxel_color (NICE-SLAM's)
+    color_encoding: str = "hash"
+    hash_levels: int = 4
+    hash_features: int = 4
     hash_log2_table: int = 16
     hash_coarsest: float = 0.16
     hash_finest: float = 0.02

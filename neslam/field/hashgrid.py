@@ -13,14 +13,12 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from neslam.errors import ShapeError
 
 # the spatial hash primes of Teschner et al. 2003 (Instant-NGP's choice), first one 1
 _PRIMES = (1, 2654435761, 805459861)
-_CORNERS = [(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
 
 
 def level_voxels(levels: int, coarsest: float, finest: float) -> list[float]:
@@ -33,20 +31,47 @@ def level_voxels(levels: int, coarsest: float, finest: float) -> list[float]:
 
 def hash_rows(ijk: torch.Tensor, table_size: int) -> torch.Tensor:
     """Rows ``(...,)`` of integer vertices ``ijk`` ``(..., 3)`` (int64) in a table of
-    ``table_size`` rows: XOR of coordinate times prime, modulo the size."""
+    ``table_size`` (a power of two) rows: XOR of coordinate times prime, modulo the size."""
     h = ijk[..., 0] * _PRIMES[0]
     h = torch.bitwise_xor(h, ijk[..., 1] * _PRIMES[1])
     h = torch.bitwise_xor(h, ijk[..., 2] * _PRIMES[2])
-    return torch.remainder(h, table_size)
+    return torch.bitwise_and(h, table_size - 1)  # = h mod size, also for negative h
+
+
+class _WeightedRowSum(torch.autograd.Function):
+    """``out[m] = sum_c w[m, c] table[rows[m, c]]`` with a scatter-add backward.
+
+    ``F.embedding_bag``'s CPU backward sorts all ``M * 8`` indices first, which for the
+    ``levels * 8`` rows per point of a hash encoding cost ~7x its forward; ``index_add_``
+    scatters them unsorted. First order only (the colour field needs no more).
+    """
+
+    @staticmethod
+    def forward(ctx, table, rows, w):
+        ctx.save_for_backward(table, rows, w)
+        vals = table.index_select(0, rows.reshape(-1)).view(*rows.shape, table.shape[1])
+        return (vals * w[..., None]).sum(1)
+
+    @staticmethod
+    def backward(ctx, grad):
+        table, rows, w = ctx.saved_tensors
+        g_table = g_w = None
+        if ctx.needs_input_grad[0]:
+            src = (w[..., None] * grad[:, None, :]).reshape(-1, table.shape[1])
+            g_table = torch.zeros_like(table).index_add_(0, rows.reshape(-1), src)
+        if ctx.needs_input_grad[2]:
+            vals = table.index_select(0, rows.reshape(-1)).view(*rows.shape, table.shape[1])
+            g_w = (vals * grad[:, None, :]).sum(-1)
+        return g_table, None, g_w
 
 
 class HashGrid(nn.Module):
     """``levels`` hashed lattices of ``features`` channels each; ``forward`` maps world points
     ``(N, 3)`` to ``(N, levels * features)``. All tables are one ``(levels * T, features)``
-    parameter ``feat`` (level ``l`` owns rows ``[l T, (l + 1) T)``), read by one fused
-    ``F.embedding_bag`` per query."""
+    parameter ``feat`` (level ``l`` owns rows ``[l T, (l + 1) T)``), read by one gather per
+    query."""
 
-    def __init__(self, levels: int = 8, features: int = 2, log2_table: int = 16,
+    def __init__(self, levels: int = 4, features: int = 4, log2_table: int = 16,
                  coarsest: float = 0.16, finest: float = 0.02, init_std: float = 1e-4,
                  generator: torch.Generator | None = None):
         super().__init__()
@@ -58,7 +83,6 @@ class HashGrid(nn.Module):
         self.levels, self.features, self.table_size = levels, features, 2 ** log2_table
         self.voxels = level_voxels(levels, coarsest, finest)
         self.register_buffer("inv_voxel", torch.tensor([1.0 / v for v in self.voxels]))
-        self.register_buffer("corners", torch.tensor(_CORNERS, dtype=torch.int64))
         noise = torch.randn(levels * self.table_size, features, generator=generator) * init_std
         self.feat = nn.Parameter(noise.float())
 
@@ -74,16 +98,21 @@ class HashGrid(nn.Module):
         u = x[:, None, :] * self.inv_voxel.to(x)[None, :, None]  # (N, L, 3) lattice coords
         i0 = u.detach().floor()
         f = u - i0
-        ijk = i0.long()[:, :, None, :] + self.corners[None, None]  # (N, L, 8, 3)
-        rows = hash_rows(ijk, self.table_size)
+        # per axis the two corner coordinates times the axis' prime, (N, L, 2) each; their
+        # XORs over the 8 corners (z, y, x order, as the weights) are the hashes
+        two = torch.arange(2, device=x.device)
+        hx, hy, hz = ((i0[..., a].long()[..., None] + two) * _PRIMES[a] for a in range(3))
+        h = torch.bitwise_xor(torch.bitwise_xor(hz[..., :, None, None], hy[..., None, :, None]),
+                              hx[..., None, None, :]).reshape(n, L, 8)
+        rows = torch.bitwise_and(h, self.table_size - 1)
         rows = rows + (torch.arange(L, device=x.device) * self.table_size)[None, :, None]
         fx, fy, fz = f.unbind(-1)  # (N, L) each
         wx = torch.stack([1 - fx, fx], -1)
         wy = torch.stack([1 - fy, fy], -1)
         wz = torch.stack([1 - fz, fz], -1)
         w = (wz[..., :, None, None] * wy[..., None, :, None] * wx[..., None, None, :])
-        out = F.embedding_bag(rows.reshape(n * L, 8), self.feat, mode="sum",
-                              per_sample_weights=w.reshape(n * L, 8).to(self.feat.dtype))
+        out = _WeightedRowSum.apply(self.feat, rows.reshape(n * L, 8),
+                                    w.reshape(n * L, 8).to(self.feat.dtype))
         return out.view(n, L * self.features)
 
     def reallocate(self, bounds=None, generator=None) -> bool:

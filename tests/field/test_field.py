@@ -37,7 +37,8 @@ def test_bounds_snapped_and_outside_is_empty_space():
     assert torch.allclose(b / step, (b / step).round())  # multiples of the bounds step
     assert (b[1] - b[0] < BOUNDS[1] - BOUNDS[0] + 2 * step).all()
     # the coarse grid spans whole coarse voxels, the finer ones just the bounds
-    for lvl, grid in field.grids.items():
+    for lvl in ("coarse", "mid", "fine"):  # colour is an unbounded hash encoding
+        grid = field.grids[lvl]
         lo, hi = grid.origin, grid.extent_max
         assert torch.all(lo <= b[0] + 1e-5) and torch.all(hi >= b[1] - 1e-5)
         if lvl != "coarse":

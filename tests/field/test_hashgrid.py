@@ -64,12 +64,8 @@ def test_gradients_match_finite_differences():
     assert torch.autograd.gradcheck(lambda p: g(p), (x.clone().requires_grad_(True),))
 
 
-def test_a_field_with_hashed_colour_learns_colour_detail():
-    cfg = FieldConfig(color_encoding="hash", hash_levels=4, hash_log2_table=12,
-                      hash_coarsest=0.16, hash_finest=0.02)
+def _fit_stripes(cfg) -> float:
     field = NeuralField(cfg, torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]))
-    assert field.color_decoder.mlp.layers[0].in_features == 32 + 3 * 32 + 8
-    assert not field.ensure_bounds(torch.zeros(1, 3))  # nothing outside: no growth
     # stripes of 4 cm: far below the 16 cm dense colour grid, within the finest hash level
     g = torch.Generator().manual_seed(0)
     x = torch.rand(4096, 3, generator=g) * 0.5
@@ -81,4 +77,15 @@ def test_a_field_with_hashed_colour_learns_colour_detail():
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(loss.detach()) < 0.15  # a constant colour scores 0.5
+    return float(loss.detach())
+
+
+def test_a_field_with_hashed_colour_learns_colour_detail():
+    cfg = FieldConfig(color_encoding="hash", hash_levels=4, hash_features=2,
+                      hash_log2_table=12, hash_coarsest=0.16, hash_finest=0.02)
+    field = NeuralField(cfg, torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]))
+    assert field.color_decoder.mlp.layers[0].in_features == 32 + 3 * 32 + 4 * 2
+    assert not field.ensure_bounds(torch.zeros(1, 3))  # nothing outside: no growth
+    hashed = _fit_stripes(cfg)
+    dense = _fit_stripes(FieldConfig(color_encoding="grid"))
+    assert hashed < 0.15 and dense > 0.3  # a constant colour scores 0.5
