@@ -94,8 +94,8 @@ mapping:
   keyframe_every: 5
   global_keyframes: 0
   current_ratio: 0.0
-  mid_ratio: 0.2
-  fine_ratio: 0.3
+  mid_ratio: 0.4
+  fine_ratio: 0.6
   lr_mid: 0.05
   lr_mid_joint: 0.05
   lr_fine: 0.05

@@ -231,9 +231,11 @@ class MappingConfig:
     # fraction of each batch's rays taken from the current frame (0 = uniform over the window).
     # 0: measured, 0.5 made tum_fr1_rpy_200 mapping-only (40 frames) worse, 16.3 -> 19.2 cm
     current_ratio: float = 0.0
-    # stage split of each mapping call: mid only, then mid + fine, then everything (Sec. III-E)
-    mid_ratio: float = 0.2
-    fine_ratio: float = 0.3
+    # stage split of each mapping call: mid only, then mid + fine, then everything (Sec. III-E).
+    # 0.2 / 0.3 helped mapping at GT poses (synthetic room, seed 0: Comp-ratio 79.8 -> 84.2 %,
+    # rendered Depth L1 2.57 -> 2.45 cm) but not full SLAM (Depth L1 2.7 -> 3.9 / 9.4, seeds 0 / 1)
+    mid_ratio: float = 0.4
+    fine_ratio: float = 0.6
     # NICE-SLAM's stage rates (0.1 / 0.005 / 0.001) left fresh grids of our decoders stuck;
     # 0.05 for every grid was the best of the few settings measured on an 80x60 room.
     lr_mid: float = 0.05

@@ -147,6 +147,8 @@ class MappingStats:
     seconds: float = 0.0
     calls: int = 0
     last_losses: dict = field(default_factory=dict)
+    rolled_back: int = 0  # calls whose map went non-finite and was restored
+    skipped_nonfinite: int = 0  # iterations whose loss was non-finite
 
     @property
     def ms_per_iter(self) -> float:
@@ -276,7 +278,10 @@ class Mapper:
         return loss, {k: float(v.detach()) for k, v in parts.items()}, l_pose
 
     def optimize(self, window: list[Keyframe], iters: int) -> dict:
-        """Run ``iters`` mapping iterations on ``window``; returns the last losses.
+        """Run ``iters`` mapping iterations on ``window``; returns the last losses, with
+        ``skipped_nonfinite`` (iterations whose loss was NaN / inf, not applied) and
+        ``rolled_back`` (True when the map went non-finite anyway and was restored to what
+        it was before the call).
 
         With ``mapping.pose_lr`` > 0 the keyframes' ``pose`` attributes are replaced by their
         refined poses (also in :attr:`refined`, by frame index).
@@ -285,6 +290,10 @@ class Mapper:
         opt, lrs = self._optimizer()
         t0 = time.perf_counter()
         parts: dict = {}
+        trained = [p for g in opt.param_groups for p in g["params"]]
+        # the map before this call: a call that leaves a non-finite value in it is undone
+        saved = [p.detach().clone() for p in trained]
+        skipped = 0
         ba = self.ba is not None and self.ba.begin(window)
         self.refined = {}
         for it in range(iters):
@@ -300,7 +309,7 @@ class Mapper:
             opt.zero_grad(set_to_none=True)
             if not torch.isfinite(loss) or (use_ba and not torch.isfinite(l_pose)):
                 # A non-finite batch would poison Adam's moments: skip it.
-                parts["skipped_nonfinite"] = parts.get("skipped_nonfinite", 0) + 1
+                skipped += 1
                 continue
             if use_ba:
                 # The poses follow the tracking loss, not the mapping loss: the mapping NLL
@@ -312,8 +321,17 @@ class Mapper:
             opt.step()
             if use_ba:
                 self.ba.step(g)
+        parts["skipped_nonfinite"] = skipped
+        self.stats.skipped_nonfinite += skipped
+        diverged = not all(bool(torch.isfinite(p).all()) for p in trained)
+        parts["rolled_back"] = diverged
+        if diverged:
+            with torch.no_grad():
+                for p, v in zip(trained, saved):
+                    p.copy_(v)
+            self.stats.rolled_back += 1
         if ba:
-            self.refined = self.ba.finish()
+            self.refined = {} if diverged else self.ba.finish()
         self.stats.seconds += time.perf_counter() - t0
         self.stats.iters += iters
         self.stats.calls += 1

@@ -364,6 +364,10 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         metrics["tracking"]["keypoints"] = slam.keypoints.summary()
     metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
                           "window": cfg.window(), "prior_online_updates": st.prior_updates}
+    ms = getattr(getattr(slam, "mapper", None), "stats", None)
+    if ms is not None:
+        metrics["mapping"].update(rolled_back_calls=ms.rolled_back,
+                                  skipped_nonfinite_iters=ms.skipped_nonfinite)
     ba = getattr(getattr(slam, "mapper", None), "ba", None)
     if ba is not None:
         n = max(ba.updates, 1)

@@ -147,7 +147,13 @@ class NeSLAM:
             kfs = list(self.state.keyframes)
         window = select_window(kfs, kf, self.cfg.window(), self._gen_kf,
                               n_global=m.global_keyframes)
-        self.mapper.optimize(window, m.first_iters if first else m.iters)
+        parts = self.mapper.optimize(window, m.first_iters if first else m.iters)
+        if parts.get("rolled_back"):
+            self._note(f"frame {kf.index}: the map went non-finite while mapping; this mapping "
+                       f"call was rolled back")
+        elif parts.get("skipped_nonfinite"):
+            self._note(f"frame {kf.index}: {parts['skipped_nonfinite']} mapping iterations had "
+                       f"a non-finite loss and were skipped")
         if self.mapper.refined:
             with self._lock:
                 self.state.refined.update({i: T.detach().double().cpu()

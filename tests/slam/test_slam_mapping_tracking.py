@@ -359,3 +359,38 @@ def test_adam_step_matches_torch_adam_and_carries_its_moments():
              torch.zeros(1, dtype=torch.float64)]
     torch.testing.assert_close(adam_step(fresh, torch.full((1, 6), -5.0, dtype=torch.float64),
                                          1e-3), torch.full((1, 6), -1e-3, dtype=torch.float64))
+
+
+def test_a_mapping_call_that_leaves_the_map_non_finite_is_rolled_back(fitted, monkeypatch):
+    field = copy.deepcopy(fitted["field"])
+    mapper = Mapper(field, fitted["cfg"], 0)
+    before = {k: v.detach().clone() for k, v in field.state_dict().items()}
+    real_step = torch.optim.Adam.step
+
+    def poisoned(self, *a, **k):  # a step that writes NaN into the map
+        out = real_step(self, *a, **k)
+        with torch.no_grad():
+            self.param_groups[1]["params"][0].view(-1)[:5] = float("nan")
+        return out
+
+    monkeypatch.setattr(torch.optim.Adam, "step", poisoned)
+    parts = mapper.optimize([fitted["kf"]], 3)
+    assert parts["rolled_back"] and mapper.stats.rolled_back == 1
+    for k, v in field.state_dict().items():
+        torch.testing.assert_close(v, before[k], rtol=0, atol=0)
+    monkeypatch.setattr(torch.optim.Adam, "step", real_step)
+    parts = mapper.optimize([fitted["kf"]], 3)  # the run goes on with a healthy map
+    assert not parts["rolled_back"] and mapper.stats.rolled_back == 1
+    assert any(not torch.equal(v, before[k]) for k, v in field.state_dict().items())
+
+
+def test_non_finite_batches_are_skipped_and_counted(fitted, monkeypatch):
+    field = copy.deepcopy(fitted["field"])
+    mapper = Mapper(field, fitted["cfg"], 0)
+    before = {k: v.detach().clone() for k, v in field.state_dict().items()}
+    monkeypatch.setattr(Mapper, "_loss", lambda self, rays, stage, with_pose=False: (
+        torch.tensor(float("nan"), requires_grad=True), {}, None))
+    parts = mapper.optimize([fitted["kf"]], 4)
+    assert parts["skipped_nonfinite"] == 4 and not parts["rolled_back"]
+    for k, v in field.state_dict().items():
+        torch.testing.assert_close(v, before[k], rtol=0, atol=0)
