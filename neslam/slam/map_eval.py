@@ -1,4 +1,5 @@
-"""Honest map metrics (the NICE-SLAM / Co-SLAM protocol): the map seen from held-out poses.
+"""Honest map metrics (the NICE-SLAM / Co-SLAM protocol): the map seen from poses spread over
+the run, most of them not keyframes (the caller reports how many are).
 
 Depth L1 and PSNR are rendered from the field alone at poses spread over the sequence: each
 ray first finds its surface by coarse-to-fine sampling of the field (``render_image`` without

@@ -15,6 +15,7 @@ import torch
 import trimesh
 from skimage.measure import marching_cubes
 
+from neslam.errors import ShapeError
 from neslam.geometry import depth_visibility
 
 
@@ -39,9 +40,12 @@ def keyframe_visibility(vertices: torch.Tensor, keyframes, depth_tol: float,
     """``(seen, floater)`` ``(V,)`` bool of vertices against the keyframes' depth
     (:func:`neslam.geometry.depth_visibility`); ``floater`` is all False when
     ``free_space_tol`` is 0."""
+    intr = keyframes[0].intrinsics
+    if any(kf.intrinsics != intr for kf in keyframes):
+        raise ShapeError("keyframes of one map must share their intrinsics")
     poses = torch.stack([kf.pose for kf in keyframes]).to(vertices)
     depths = torch.stack([kf.depth for kf in keyframes]).to(vertices)
-    seen, bad = depth_visibility(vertices, poses, depths, keyframes[0].intrinsics,
+    seen, bad = depth_visibility(vertices, poses, depths, intr,
                                  behind_tol=depth_tol,
                                  front_tol=free_space_tol if free_space_tol > 0 else 1e9)
     return seen, bad

@@ -234,13 +234,14 @@ def map_metrics(slam, dataset, mesh) -> dict:
     pos_of = {idx: k for k, idx in enumerate(st.indices)}
     ev = MapEvaluator(slam.field, mesh, r.near, r.far, o.eval_step, o.eval_strat,
                       o.eval_surface, o.eval_passes, o.render_chunk)
-    clean = False
+    clean = True  # every evaluated frame has clean (synthetic) depth
     held_poses, held_depths = [], []
     kf_idx = {kf.index for kf in st.keyframes}
     for i in eval_indices(st.indices, o.eval_views):
         frame = dataset[i]
-        clean = frame.depth_clean is not None
-        ref = frame.depth_clean if clean else frame.depth
+        has_clean = frame.depth_clean is not None
+        clean &= has_clean
+        ref = frame.depth_clean if has_clean else frame.depth
         T = st.poses[pos_of[i]].numpy()
         ev.view(i, T, frame.intrinsics, frame.color, ref)
         if i not in kf_idx:

@@ -56,3 +56,16 @@ def test_small_components_against_a_count_of_pieces():
     assert not small_components(mesh.faces, 0).any()
     assert small_components(mesh.faces, 10_000).all()
     assert small_components(np.zeros((0, 3), dtype=np.int64), 100).shape == (0,)
+
+
+def test_keyframes_with_other_intrinsics_are_refused():
+    import dataclasses
+
+    import pytest
+
+    from neslam.errors import ShapeError
+
+    kf = keyframe()
+    other = dataclasses.replace(kf, intrinsics=Intrinsics(41.0, 40.0, 19.5, 14.5, 40, 30))
+    with pytest.raises(ShapeError, match="intrinsics"):
+        extract_mesh(WallAndBlob(), [kf, other], voxel=0.04, free_space_tol=0.05)
