@@ -58,27 +58,19 @@ def run_neslam(data: Path, out: Path, seed: int, mapping_only: bool, sets: list[
 def mesh_figures(mesh, ds, views: list[int], step: int, poses: np.ndarray, seed: int) -> dict:
     """Depth L1 / coverage of ``mesh`` at the evaluation views and its floater share there."""
     from neslam.eval.floaters import floater_share
-    from neslam.geometry import make_intersector, render_mesh_depth
+    from neslam.slam.map_eval import MapEvaluator
 
-    out: dict = {}
     if len(mesh.faces) == 0:
-        return out
-    ray, _ = make_intersector(mesh)
-    err = n_hit = n_ref = 0.0
-    o = step // 2
+        return {}
+    ev = MapEvaluator(None, mesh, 0.0, 0.0, step)
     depths = []
     for k, i in enumerate(views):
         f = ds[i]
-        ref = np.nan_to_num(f.depth_clean if f.depth_clean is not None else f.depth)
+        ev.view(i, poses[k], f.intrinsics, f.color,
+                f.depth_clean if f.depth_clean is not None else f.depth)
         depths.append(np.nan_to_num(f.depth).astype(np.float32))
-        ref = ref[o::step, o::step]
-        md = render_mesh_depth(mesh, poses[k], f.intrinsics.subsample(step), ray)
-        have, hit = ref > 0, (ref > 0) & (md > 0)
-        err += float(np.abs(md[hit] - ref[hit]).sum() * 100)
-        n_hit += int(hit.sum())
-        n_ref += int(have.sum())
-    out["mesh_depth_l1_cm"] = err / max(n_hit, 1)
-    out["mesh_hit_pct"] = 100 * n_hit / max(n_ref, 1)
+    res = ev.summary()
+    out = {k: res[k] for k in ("mesh_depth_l1_cm", "mesh_hit_pct")}
     out["floaters_pct"] = floater_share(mesh, poses, np.stack(depths), ds.intrinsics,
                                         seed=seed)
     return out

@@ -38,7 +38,8 @@ class MapEvaluator:
     """Accumulates the honest metrics view by view; :meth:`summary` gives the means.
 
     Depth errors are pooled over all pixels with a reference depth (one mean over every view),
-    PSNR is the mean of the per-view PSNRs, as NICE-SLAM reports it.
+    PSNR is the mean of the per-view PSNRs, as NICE-SLAM reports it. With ``field=None`` only
+    the mesh is scored (e.g. a TSDF mesh beside the neural one).
     """
 
     def __init__(self, field, mesh: trimesh.Trimesh | None, near: float, far: float,
@@ -55,21 +56,24 @@ class MapEvaluator:
     def view(self, index: int, T_wc: np.ndarray, intrinsics, color: np.ndarray,
              ref_depth: np.ndarray) -> dict:
         """Render the field (and cast the mesh) at ``T_wc`` against the frame's colour
-        ``(H, W, 3)`` and reference depth ``(H, W)`` (0 = none); returns the render."""
+        ``(H, W, 3)`` and reference depth ``(H, W)`` (0 = none); returns the render (empty
+        without a field)."""
         s, o = self.step, self.step // 2
         intr = intrinsics.subsample(s)
         col = np.asarray(color, dtype=np.float64)[o::s, o::s]
         ref = np.nan_to_num(np.asarray(ref_depth, dtype=np.float64))[o::s, o::s]
-        r = render_image(self.field, torch.as_tensor(T_wc).float(), intr, self.near, self.far,
-                         chunk=self.chunk, n_strat=self.n_strat, n_surface=self.n_surface,
-                         prior_passes=self.passes)
-        out = {k: r[k].cpu().numpy().astype(np.float64) for k in ("color", "depth", "std")}
         have = ref > 0
         self.sums["ref"] += int(have.sum())
-        e, n = _abs_err_cm(out["depth"], ref, have)
-        self.sums["field"][0] += e
-        self.sums["field"][1] += n
-        self.psnrs.append(psnr(np.clip(out["color"], 0, 1), col))
+        out: dict = {}
+        if self.field is not None:
+            r = render_image(self.field, torch.as_tensor(T_wc).float(), intr, self.near,
+                             self.far, chunk=self.chunk, n_strat=self.n_strat,
+                             n_surface=self.n_surface, prior_passes=self.passes)
+            out = {k: r[k].cpu().numpy().astype(np.float64) for k in ("color", "depth", "std")}
+            e, n = _abs_err_cm(out["depth"], ref, have)
+            self.sums["field"][0] += e
+            self.sums["field"][1] += n
+            self.psnrs.append(psnr(np.clip(out["color"], 0, 1), col))
         if self._ray is not None:
             md = render_mesh_depth(self.mesh, np.asarray(T_wc, dtype=np.float64), intr,
                                    self._ray)
@@ -83,9 +87,10 @@ class MapEvaluator:
         fe, fn = self.sums["field"]
         me, mn = self.sums["mesh"]
         n_ref = max(self.sums["ref"], 1)
-        out = {"n_views": len(self.views), "views": list(self.views), "pixel_step": self.step,
-               "depth_l1_cm": fe / fn if fn else float("nan"),
-               "psnr_db": float(np.mean(self.psnrs)) if self.psnrs else float("nan")}
+        out = {"n_views": len(self.views), "views": list(self.views), "pixel_step": self.step}
+        if self.field is not None:
+            out["depth_l1_cm"] = fe / fn if fn else float("nan")
+            out["psnr_db"] = float(np.mean(self.psnrs)) if self.psnrs else float("nan")
         if self._ray is not None:
             # over the pixels the mesh covers; mesh_hit_pct says how many those are
             out["mesh_depth_l1_cm"] = me / mn if mn else float("nan")

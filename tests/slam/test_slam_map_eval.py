@@ -68,3 +68,14 @@ def test_the_reference_depth_never_guides_the_render():
     holes[:, :20] = 0.0
     ev2.view(0, np.eye(4), CAM, color, holes)
     assert ev2.sums["ref"] == (holes[2::4, 2::4] > 0).sum()
+
+
+def test_without_a_field_only_the_mesh_is_scored():
+    wall = trimesh.creation.box(extents=(20.0, 20.0, 1e-3))
+    wall.apply_translation([0.0, 0.0, 2.0 + 5e-4])
+    color, depth = wall_frame()
+    ev = MapEvaluator(None, wall, 0.1, 6.0, step=2)
+    assert ev.view(0, np.eye(4), CAM, color, depth + 0.1) == {}
+    res = ev.summary()
+    assert "depth_l1_cm" not in res and "psnr_db" not in res
+    assert res["mesh_depth_l1_cm"] == pytest.approx(10.0, abs=0.1)
