@@ -223,13 +223,10 @@ def frame_intrinsics(dataset):
 
 def map_metrics(slam, dataset, mesh) -> dict:
     """The honest map figures (:mod:`neslam.slam.map_eval`) at ``output.eval_views`` poses
-    spread over the run, and the unguided renders of ``output.n_renders`` of them."""
-    import torch
-
-    from neslam.render import render_image
+    spread over the run."""
     from neslam.slam.map_eval import MapEvaluator, eval_indices
 
-    cfg, st, out = slam.cfg, slam.state, slam.out
+    cfg, st = slam.cfg, slam.state
     o, r = cfg.output, cfg.render
     pos_of = {idx: k for k, idx in enumerate(st.indices)}
     ev = MapEvaluator(slam.field, mesh, r.near, r.far, o.eval_step, o.eval_strat,
@@ -256,57 +253,54 @@ def map_metrics(slam, dataset, mesh) -> dict:
         res["floaters_heldout_pct"] = floater_share(
             mesh, np.stack(held_poses), np.stack(held_depths), frame_intrinsics(dataset),
             o.floater_tol, seed=cfg.seed)
-    for i in render_indices(st.indices, kf_idx, o.n_renders):
-        frame = dataset[i]
-        intr = frame.intrinsics.subsample(o.render_step)
-        img = render_image(slam.field, st.poses[pos_of[i]].float(), intr, r.near, r.far,
-                           chunk=o.render_chunk, n_strat=o.eval_strat, n_surface=o.eval_surface,
-                           prior_passes=o.eval_passes)
-        color, depth, std = (img[k].cpu().numpy() for k in ("color", "depth", "std"))
-        out.write_render(i, color, depth, std, max_depth=r.far)
-        D, S = slam.depth_prior(frame)
-        out.write_prior(i, torch.as_tensor(D).cpu().numpy(), torch.as_tensor(S).cpu().numpy(),
-                        max_depth=r.far)
     return res
 
 
-def guided_render_metrics(slam, dataset) -> dict:
-    """Depth L1 / PSNR of renders (every ``output.render_step``-th pixel) whose samples follow
-    the frame's own depth prior (``*_guided``): how well the map fits the depth it was given,
-    not a map figure."""
+def render_frames(slam, dataset) -> dict:
+    """The ``output.n_renders`` frames, on every ``output.render_step``-th pixel: the map
+    rendered alone into ``renders/``, the frame's depth prior into ``priors/``, and the
+    ``*_guided`` figures of renders whose samples follow that prior (how well the map fits
+    the depth it was given, not a map figure)."""
     import torch
 
     from neslam.render import render_image
 
-    cfg, st = slam.cfg, slam.state
+    cfg, st, out = slam.cfg, slam.state, slam.out
+    o, r = cfg.output, cfg.render
     kf_idx = {kf.index for kf in st.keyframes}
     pos_of = {idx: k for k, idx in enumerate(st.indices)}
-    frames = render_indices(st.indices, kf_idx, cfg.output.n_renders)
+    frames = render_indices(st.indices, kf_idx, o.n_renders)
     renders = []
-    s = cfg.output.render_step
-    o = s // 2
+    s = o.render_step
+    c = s // 2
     for i in frames:
         frame = dataset[i]
-        D, S = (torch.as_tensor(v).float()[o::s, o::s] for v in slam.depth_prior(frame))
-        r = render_image(slam.field, st.poses[pos_of[i]].float(),
-                         frame.intrinsics.subsample(s), cfg.render.near, cfg.render.far,
-                         chunk=cfg.output.render_chunk, prior_depth=D,
-                         prior_std=torch.clamp(S, min=cfg.render.surface_std_min),
-                         n_strat=cfg.output.render_strat,
-                         n_surface=cfg.output.render_surface)
+        T = st.poses[pos_of[i]].float()
+        intr = frame.intrinsics.subsample(s)
+        img = render_image(slam.field, T, intr, r.near, r.far, chunk=o.render_chunk,
+                           n_strat=o.eval_strat, n_surface=o.eval_surface,
+                           prior_passes=o.eval_passes)
+        out.write_render(i, *(img[k].cpu().numpy() for k in ("color", "depth", "std")),
+                         max_depth=r.far)
+        D, S = (torch.as_tensor(v).float() for v in slam.depth_prior(frame))
+        out.write_prior(i, D.cpu().numpy(), S.cpu().numpy(), max_depth=r.far)
+        g = render_image(slam.field, T, intr, r.near, r.far, chunk=o.render_chunk,
+                         prior_depth=D[c::s, c::s],
+                         prior_std=torch.clamp(S[c::s, c::s], min=r.surface_std_min),
+                         n_strat=o.render_strat, n_surface=o.render_surface)
         ref = frame.depth_clean if frame.depth_clean is not None else frame.depth
-        renders.append({"color": r["color"].cpu().numpy(), "depth": r["depth"].cpu().numpy(),
-                        "ref_color": frame.color[o::s, o::s],
-                        "ref_depth": np.nan_to_num(ref)[o::s, o::s]})
+        renders.append({"color": g["color"].cpu().numpy(), "depth": g["depth"].cpu().numpy(),
+                        "ref_color": frame.color[c::s, c::s],
+                        "ref_depth": np.nan_to_num(ref)[c::s, c::s]})
     if not renders:
         return {}
     m = image_metrics(renders)
-    out = {"guided_frames": frames}
+    res = {"guided_frames": frames}
     if "depth_l1_cm" in m:
-        out["depth_l1_guided_cm"] = m["depth_l1_cm"]
+        res["depth_l1_guided_cm"] = m["depth_l1_cm"]
     if "psnr_db" in m:
-        out["psnr_guided_db"] = m["psnr_db"]
-    return out
+        res["psnr_guided_db"] = m["psnr_db"]
+    return res
 
 
 def mesh_view_poses(poses: list, mesh, n: int) -> list[np.ndarray]:
@@ -394,8 +388,8 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
                     metrics["mesh"]["floaters_pct"] = mesh_floaters(
                         mesh, st.keyframes, cfg.output.floater_tol, cfg.seed)
                     out.write_mesh_views(mesh, mesh_view_poses(
-                        [st.poses[k].numpy() for k in range(len(st.poses))], mesh,
-                        cfg.output.mesh_views), frame_intrinsics(dataset))
+                        [p.numpy() for p in st.poses], mesh, cfg.output.mesh_views),
+                        frame_intrinsics(dataset))
                 except Exception as e:  # noqa: BLE001
                     metrics["errors"]["mesh_views"] = f"{type(e).__name__}: {e}"
 
@@ -405,11 +399,11 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
                 metrics["image"] = map_metrics(slam, dataset, mesh)
             except Exception as e:  # noqa: BLE001
                 metrics["errors"]["image"] = f"{type(e).__name__}: {e}"
-        with _timed(parts, "guided_renders"):
+        with _timed(parts, "renders"):
             try:
-                metrics.setdefault("image", {}).update(guided_render_metrics(slam, dataset))
+                metrics.setdefault("image", {}).update(render_frames(slam, dataset))
             except Exception as e:  # noqa: BLE001
-                metrics["errors"]["image_guided"] = f"{type(e).__name__}: {e}"
+                metrics["errors"]["renders"] = f"{type(e).__name__}: {e}"
 
     have_gt = np.isfinite(gt.reshape(len(gt), -1)).all(1)
     if have_gt.sum() >= 3 and len(st.poses) >= 3:
