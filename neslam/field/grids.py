@@ -50,6 +50,17 @@ def twice_differentiable():
         _STATE.second_order = prev
 
 
+def corner_weights(f: torch.Tensor) -> torch.Tensor:
+    """Trilinear weights ``(..., 8)`` of a cell's corners, in ``_CORNERS`` order (x fastest),
+    from the fractional position ``f`` ``(..., 3)`` (x, y, z) of points in their cells."""
+    fx, fy, fz = f.unbind(-1)
+    wx = torch.stack([1 - fx, fx], -1)
+    wy = torch.stack([1 - fy, fy], -1)
+    wz = torch.stack([1 - fz, fz], -1)
+    w = wz[..., :, None, None] * wy[..., None, :, None] * wx[..., None, None, :]
+    return w.reshape(*f.shape[:-1], 8)
+
+
 def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     """Sample ``(1, C, Dz, Dy, Dx)`` at vertex coordinates ``u`` ``(N, 3)`` (x, y, z) -> ``(N, C)``.
 
@@ -95,12 +106,7 @@ def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
     base = (i0[:, 2] * dy + i0[:, 1]) * dx + i0[:, 0]
     offs = torch.tensor([(z * dy + y) * dx + x for x, y, z in _CORNERS], device=u.device)
     idx = base[:, None] + offs  # (N, 8)
-    fx, fy, fz = f.unbind(-1)
-    wx = torch.stack([1 - fx, fx], -1)
-    wy = torch.stack([1 - fy, fy], -1)
-    wz = torch.stack([1 - fz, fz], -1)
-    w = (wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]).reshape(-1, 8)
-    w = w.to(table.dtype)
+    w = corner_weights(f).to(table.dtype)
     if getattr(_STATE, "second_order", False):
         vals = table.index_select(0, idx.reshape(-1)).view(-1, 8, C)
         # a product and sum: a batched (1 x 8) @ (8 x C) matmul is ~5x slower here

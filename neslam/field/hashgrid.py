@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from neslam.errors import ShapeError
+from neslam.field.grids import corner_weights
 
 # the spatial hash primes of Teschner et al. 2003 (Instant-NGP's choice), first one 1
 _PRIMES = (1, 2654435761, 805459861)
@@ -106,11 +107,7 @@ class HashGrid(nn.Module):
                               hx[..., None, None, :]).reshape(n, L, 8)
         rows = torch.bitwise_and(h, self.table_size - 1)
         rows = rows + (torch.arange(L, device=x.device) * self.table_size)[None, :, None]
-        fx, fy, fz = f.unbind(-1)  # (N, L) each
-        wx = torch.stack([1 - fx, fx], -1)
-        wy = torch.stack([1 - fy, fy], -1)
-        wz = torch.stack([1 - fz, fz], -1)
-        w = (wz[..., :, None, None] * wy[..., None, :, None] * wx[..., None, None, :])
+        w = corner_weights(f)  # (N, L, 8)
         out = _WeightedRowSum.apply(self.feat, rows.reshape(n * L, 8),
                                     w.reshape(n * L, 8).to(self.feat.dtype))
         return out.view(n, L * self.features)
