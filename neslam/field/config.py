@@ -61,6 +61,8 @@ class FieldConfig:
     # the scene bounds grow in steps of this (metres): every finer grid covers just them
     bounds_step: float = 0.5
     max_extent: float = 100.0
+    # points decoded per block by queries without gradients (renders, meshes)
+    query_chunk: int = 16384
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -94,6 +96,9 @@ class FieldConfig:
         if not (isinstance(self.color_channels, int) and self.color_channels >= 0):
             raise ConfigError("color_channels", f"must be an integer >= 0, got "
                                                 f"{self.color_channels!r}")
+        if not (isinstance(self.query_chunk, int) and self.query_chunk >= 1):
+            raise ConfigError("query_chunk", f"must be an integer >= 1, got "
+                                             f"{self.query_chunk!r}")
         if self.margin < 0 or self.grid_init_std < 0:
             raise ConfigError("margin", "margin and grid_init_std must be >= 0")
         if self.beta_min >= self.beta_init:

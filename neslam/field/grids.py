@@ -111,7 +111,44 @@ def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
         vals = table.index_select(0, idx.reshape(-1)).view(-1, 8, C)
         # a product and sum: a batched (1 x 8) @ (8 x C) matmul is ~5x slower here
         return (vals * w[..., None]).sum(1)
+    # embedding_bag's own backward: with 32 channels, sorting the 8 N indices costs less than
+    # the (8 N, C) products the scatter-add of weighted_row_sum would materialise
     return F.embedding_bag(idx, table, mode="sum", per_sample_weights=w)
+
+
+class _WeightedRowSum(torch.autograd.Function):
+    """``out[m] = sum_c w[m, c] table[rows[m, c]]`` with a scatter-add backward.
+
+    The forward is ``F.embedding_bag``'s fused gather-and-sum (10x a gather then a sum), but
+    its CPU backward sorts all ``M * K`` indices first, which for the 8 (dense grid) or
+    ``levels * 8`` (hash encoding) rows per point cost ~7x its forward; ``index_add_``
+    scatters them unsorted. First order only.
+    """
+
+    @staticmethod
+    def forward(ctx, table, rows, w):
+        ctx.save_for_backward(table, rows, w)
+        return F.embedding_bag(rows, table, per_sample_weights=w, mode="sum")
+
+    @staticmethod
+    def backward(ctx, grad):
+        table, rows, w = ctx.saved_tensors
+        rows = rows.long()  # index_add_ scatters int64 indices ~2x faster than int32
+        g_table = g_w = None
+        if ctx.needs_input_grad[0]:
+            src = (w[..., None] * grad[:, None, :]).reshape(-1, table.shape[1])
+            g_table = torch.zeros_like(table).index_add_(0, rows.reshape(-1), src)
+        if ctx.needs_input_grad[2]:
+            vals = table.index_select(0, rows.reshape(-1)).view(*rows.shape, table.shape[1])
+            g_w = torch.bmm(vals, grad[:, :, None])[..., 0]
+        return g_table, None, g_w
+
+
+def weighted_row_sum(table: torch.Tensor, rows: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``(M, C)`` weighted sums ``sum_c w[m, c] table[rows[m, c]]`` of rows ``(M, K)`` (int32 or
+    int64) of ``table`` ``(R, C)`` with weights ``w`` ``(M, K)``; differentiable once in
+    ``table`` and ``w``."""
+    return _WeightedRowSum.apply(table, rows, w)
 
 
 class FeatureGrid(nn.Module):

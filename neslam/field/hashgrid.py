@@ -16,10 +16,13 @@ import torch
 from torch import nn
 
 from neslam.errors import ShapeError
-from neslam.field.grids import corner_weights
+from neslam.field.grids import corner_weights, weighted_row_sum
 
 # the spatial hash primes of Teschner et al. 2003 (Instant-NGP's choice), first one 1
 _PRIMES = (1, 2654435761, 805459861)
+# the same primes as wrapped int32: products and XORs mod 2^32 keep the low bits that pick a
+# row (tables have at most 2^26 rows), and int32 halves the memory traffic of the hashing
+_PRIMES32 = tuple(p - 2**32 if p >= 2**31 else p for p in _PRIMES)
 
 
 def level_voxels(levels: int, coarsest: float, finest: float) -> list[float]:
@@ -37,33 +40,6 @@ def hash_rows(ijk: torch.Tensor, table_size: int) -> torch.Tensor:
     h = torch.bitwise_xor(h, ijk[..., 1] * _PRIMES[1])
     h = torch.bitwise_xor(h, ijk[..., 2] * _PRIMES[2])
     return torch.bitwise_and(h, table_size - 1)  # = h mod size, also for negative h
-
-
-class _WeightedRowSum(torch.autograd.Function):
-    """``out[m] = sum_c w[m, c] table[rows[m, c]]`` with a scatter-add backward.
-
-    ``F.embedding_bag``'s CPU backward sorts all ``M * 8`` indices first, which for the
-    ``levels * 8`` rows per point of a hash encoding cost ~7x its forward; ``index_add_``
-    scatters them unsorted. First order only (the colour field needs no more).
-    """
-
-    @staticmethod
-    def forward(ctx, table, rows, w):
-        ctx.save_for_backward(table, rows, w)
-        vals = table.index_select(0, rows.reshape(-1)).view(*rows.shape, table.shape[1])
-        return (vals * w[..., None]).sum(1)
-
-    @staticmethod
-    def backward(ctx, grad):
-        table, rows, w = ctx.saved_tensors
-        g_table = g_w = None
-        if ctx.needs_input_grad[0]:
-            src = (w[..., None] * grad[:, None, :]).reshape(-1, table.shape[1])
-            g_table = torch.zeros_like(table).index_add_(0, rows.reshape(-1), src)
-        if ctx.needs_input_grad[2]:
-            vals = table.index_select(0, rows.reshape(-1)).view(*rows.shape, table.shape[1])
-            g_w = (vals * grad[:, None, :]).sum(-1)
-        return g_table, None, g_w
 
 
 class HashGrid(nn.Module):
@@ -101,15 +77,17 @@ class HashGrid(nn.Module):
         f = u - i0
         # per axis the two corner coordinates times the axis' prime, (N, L, 2) each; their
         # XORs over the 8 corners (z, y, x order, as the weights) are the hashes
-        two = torch.arange(2, device=x.device)
-        hx, hy, hz = ((i0[..., a].long()[..., None] + two) * _PRIMES[a] for a in range(3))
+        two = torch.arange(2, device=x.device, dtype=torch.int32)
+        i0 = i0.to(torch.int32)
+        hx, hy, hz = ((i0[..., a, None] + two) * _PRIMES32[a] for a in range(3))
         h = torch.bitwise_xor(torch.bitwise_xor(hz[..., :, None, None], hy[..., None, :, None]),
                               hx[..., None, None, :]).reshape(n, L, 8)
         rows = torch.bitwise_and(h, self.table_size - 1)
-        rows = rows + (torch.arange(L, device=x.device) * self.table_size)[None, :, None]
+        rows = rows + (torch.arange(L, device=x.device, dtype=torch.int32)
+                       * self.table_size)[None, :, None]
         w = corner_weights(f)  # (N, L, 8)
-        out = _WeightedRowSum.apply(self.feat, rows.reshape(n * L, 8),
-                                    w.reshape(n * L, 8).to(self.feat.dtype))
+        out = weighted_row_sum(self.feat, rows.reshape(n * L, 8),
+                               w.reshape(n * L, 8).to(self.feat.dtype))
         return out.view(n, L * self.features)
 
     def reallocate(self, bounds=None, generator=None) -> bool:

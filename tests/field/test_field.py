@@ -128,3 +128,23 @@ def test_state_dict_roundtrip_same_outputs():
     assert not torch.allclose(a.sdf(x), b.sdf(x))
     b.load_state_dict(a.state_dict())
     torch.testing.assert_close(a.query(x, "color")["color"], b.query(x, "color")["color"])
+
+
+def test_query_in_blocks_without_gradients_equals_one_block():
+    torch.manual_seed(0)
+    bounds = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+    one = NeuralField(FieldConfig(query_chunk=10**6), bounds=bounds)
+    blocks = NeuralField(FieldConfig(query_chunk=333), bounds=bounds)
+    blocks.load_state_dict(one.state_dict())
+    x = torch.rand(1000, 3) * 2.4 - 1.2  # some points outside: empty space in every block
+    with torch.no_grad():
+        a, b = one.query(x, "color"), blocks.query(x, "color")
+    assert set(a) == set(b)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6)
+    # with gradients the query stays one block (nothing to gain), and still agrees
+    q = blocks.query(x, "fine")["sdf"]
+    assert q.requires_grad
+    torch.testing.assert_close(q.detach(), a["sdf"], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ConfigError, match="query_chunk"):
+        FieldConfig(query_chunk=0)
