@@ -138,7 +138,8 @@ def pose_loss(out: dict, D: torch.Tensor, C: torch.Tensor, color_weight: float,
               min_valid: int) -> tuple[torch.Tensor, torch.Tensor | None]:
     """NICE-SLAM's pose loss ``L_D_v + lambda_1 L_c`` of rendered rays ``out`` against depth
     ``D (N,)`` and colour ``C (N, 3)``, and the depth inliers it used (None: colour only)."""
-    loss = color_weight * color_l1(out["color"], C)
+    # without the colour term the render needs no colour (a cheaper "fine" query)
+    loss = color_weight * color_l1(out["color"], C) if color_weight > 0 else D.new_zeros(())
     keep = depth_inliers(out, D, min_valid)
     if keep is not None:
         loss = loss + uncertainty_depth_loss(
@@ -174,7 +175,8 @@ class Tracker:
     def _render(self, field, target: TrackTarget, uv: torch.Tensor, T_wc: torch.Tensor):
         o, d = pixel_rays(uv[None], target.K, T_wc[None])
         D, S = gather(target.depth, uv), gather(target.std, uv)
-        return render_rays(field, o[0], d[0], self._samples(D, S), "color"), D
+        stage = "color" if self.cfg.tracking.color_weight > 0 else "fine"
+        return render_rays(field, o[0], d[0], self._samples(D, S), stage), D
 
     def loss(self, field, target: TrackTarget, uv: torch.Tensor, T_wc: torch.Tensor):
         """Tracking loss ``()`` of pose ``T_wc (4, 4)`` on pixels ``uv (N, 2)``.

@@ -115,6 +115,10 @@ def test_color_weight_zero_tracks_on_depth_alone(fitted, color_weight):
         assert res.ok, res.reason
         poses.append(res.pose)
     assert torch.equal(poses[0], poses[1]) == (color_weight == 0)
+    # without the colour term the render decodes no colour (the cheaper "fine" query)
+    uv = valid[:64]
+    out, _ = Tracker(cfg, lr=1e-3, seed=0)._render(fitted["field"], target, uv, start)
+    assert ("color" in out) == (color_weight > 0)
 
 
 def test_nan_loss_falls_back_to_motion_model(fitted, monkeypatch):
