@@ -124,7 +124,7 @@ mesh:
 output:
   eval_views: 50
   eval_step: 8
-  eval_strat: 16
+  eval_strat: 8
   eval_surface: 16
   eval_passes: 2
   floater_tol: 0.05
@@ -135,3 +135,4 @@ output:
   render_surface: 16
   render_chunk: 4096
   mesh: true
+  threads: 0

@@ -296,20 +296,24 @@ class OutputConfig:
     # eval_passes coarse-to-fine passes of eval_strat + eval_surface samples per ray
     eval_views: int = 50
     eval_step: int = 8
-    eval_strat: int = 16
+    eval_strat: int = 8
     eval_surface: int = 16
     eval_passes: int = 2
     floater_tol: float = 0.05  # metres in front of an observed depth that count as floater
-    n_renders: int = 3  # frames rendered (unguided) into renders/
-    render_step: int = 2  # pixel step of those renders
+    # frames rendered into renders/ on every render_step-th pixel, unguided (eval_passes
+    # passes of render_strat + render_surface samples per ray)
+    n_renders: int = 3
+    render_step: int = 2
     mesh_views: int = 4  # PNG pictures of the mesh in mesh_views/
-    # the *_guided figures: renders of the n_renders frames (every render_step-th pixel)
-    # whose samples follow the frame's own depth prior (render_strat stratified +
-    # render_surface around it)
+    # the *_guided figures: the n_renders frames on every eval_step-th pixel, their samples
+    # following the frame's own depth prior (render_strat stratified + render_surface)
     render_strat: int = 8
     render_surface: int = 16
     render_chunk: int = 4096
     mesh: bool = True
+    # Python threads rendering the finish's views side by side (0 = one per core); each
+    # torch op keeps the run's `threads` intra-op threads
+    threads: int = 0
 
 
 @dataclass
@@ -482,6 +486,7 @@ class SLAMConfig:
         _check_range("output.eval_passes", o.eval_passes, 1, 10)
         _check_range("output.floater_tol", o.floater_tol, 0, 10, lo_open=True)
         _check_range("output.render_step", o.render_step, 1, 64)
+        _check_range("output.threads", o.threads, 0, 256)
         _check_range("output.mesh_views", o.mesh_views, 0, 100)
         _check_range("output.n_renders", self.output.n_renders, 0, 10_000)
         _check_range("output.render_chunk", self.output.render_chunk, 1, 10_000_000)

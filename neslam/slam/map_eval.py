@@ -53,11 +53,21 @@ class MapEvaluator:
         self.psnrs: list[float] = []
         self.views: list[int] = []
 
+    def render(self, T_wc: np.ndarray, intrinsics) -> dict:
+        """The field rendered at ``T_wc`` on every ``step``-th pixel: ``color``, ``depth``,
+        ``std`` (float64 arrays). Reads nothing it writes, so views may render side by side
+        in threads (:meth:`view` then takes the result)."""
+        r = render_image(self.field, torch.as_tensor(T_wc).float(),
+                         intrinsics.subsample(self.step), self.near, self.far,
+                         chunk=self.chunk, n_strat=self.n_strat, n_surface=self.n_surface,
+                         prior_passes=self.passes)
+        return {k: r[k].cpu().numpy().astype(np.float64) for k in ("color", "depth", "std")}
+
     def view(self, index: int, T_wc: np.ndarray, intrinsics, color: np.ndarray,
-             ref_depth: np.ndarray) -> dict:
-        """Render the field (and cast the mesh) at ``T_wc`` against the frame's colour
+             ref_depth: np.ndarray, rendered: dict | None = None) -> dict:
+        """Score the field (and cast the mesh) at ``T_wc`` against the frame's colour
         ``(H, W, 3)`` and reference depth ``(H, W)`` (0 = none); returns the render (empty
-        without a field)."""
+        without a field). ``rendered``: this view's :meth:`render`, when already made."""
         s, o = self.step, self.step // 2
         intr = intrinsics.subsample(s)
         col = np.asarray(color, dtype=np.float64)[o::s, o::s]
@@ -66,10 +76,7 @@ class MapEvaluator:
         self.sums["ref"] += int(have.sum())
         out: dict = {}
         if self.field is not None:
-            r = render_image(self.field, torch.as_tensor(T_wc).float(), intr, self.near,
-                             self.far, chunk=self.chunk, n_strat=self.n_strat,
-                             n_surface=self.n_surface, prior_passes=self.passes)
-            out = {k: r[k].cpu().numpy().astype(np.float64) for k in ("color", "depth", "std")}
+            out = rendered if rendered is not None else self.render(T_wc, intrinsics)
             e, n = _abs_err_cm(out["depth"], ref, have)
             self.sums["field"][0] += e
             self.sums["field"][1] += n

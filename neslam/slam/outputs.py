@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -197,6 +198,20 @@ def reconstruction_metrics(gt_mesh_path, mesh, poses, intrinsics, seed: int = 0)
 
 
 # --- end of a run ----------------------------------------------------------------------------
+def process_seconds() -> float | None:
+    """Seconds since this process started (Linux ``/proc``; None elsewhere): its imports and
+    start-up included, which no timer inside the run can see."""
+    try:
+        with open("/proc/self/stat") as f:
+            after_name = f.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        # field 22 of stat, starttime in clock ticks after boot (the 20th after the name)
+        return uptime - int(after_name[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def render_indices(indices: list[int], keyframe_indices: set[int], n: int) -> list[int]:
     """Up to ``n`` frame indices spread over the run, preferring frames mapping never used."""
     if n <= 0 or not indices:
@@ -215,6 +230,20 @@ def _timed(parts: dict, name: str):
         parts[name] = time.perf_counter() - t
 
 
+def finish_map(fn, items: list, threads: int):
+    """``fn`` over ``items`` in up to ``threads`` Python threads (0 = one per core), results
+    in order. Each torch op keeps the loop's intra-op thread count (one by default): on a
+    busy machine, OpenMP threads per op spin and run many times slower, Python threads do not.
+    """
+    n = min(threads or os.cpu_count() or 1, len(items))
+    if n <= 1:
+        return [fn(x) for x in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=n, thread_name_prefix="neslam-finish") as pool:
+        return list(pool.map(fn, items))
+
+
 def frame_intrinsics(dataset):
     """The intrinsics of the dataset's frames (of the first frame when it has none itself)."""
     intr = getattr(dataset, "intrinsics", None)
@@ -231,16 +260,22 @@ def map_metrics(slam, dataset, mesh) -> dict:
     pos_of = {idx: k for k, idx in enumerate(st.indices)}
     ev = MapEvaluator(slam.field, mesh, r.near, r.far, o.eval_step, o.eval_strat,
                       o.eval_surface, o.eval_passes, o.render_chunk)
+    views = eval_indices(st.indices, o.eval_views)
     clean = True  # every evaluated frame has clean (synthetic) depth
     held_poses, held_depths = [], []
     kf_idx = {kf.index for kf in st.keyframes}
-    for i in eval_indices(st.indices, o.eval_views):
+
+    def render(i):  # in a worker thread: the field's renders are the finish's costly part
         frame = dataset[i]
+        T = st.poses[pos_of[i]].numpy()
+        return frame, T, ev.render(T, frame.intrinsics)
+
+    # views render side by side and are scored in order: the same figures as one by one
+    for i, (frame, T, rendered) in zip(views, finish_map(render, views, o.threads)):
         has_clean = frame.depth_clean is not None
         clean &= has_clean
         ref = frame.depth_clean if has_clean else frame.depth
-        T = st.poses[pos_of[i]].numpy()
-        ev.view(i, T, frame.intrinsics, frame.color, ref)
+        ev.view(i, T, frame.intrinsics, frame.color, ref, rendered)
         if i not in kf_idx:
             held_poses.append(T)
             held_depths.append(np.nan_to_num(np.asarray(frame.depth, dtype=np.float32)))
@@ -257,10 +292,11 @@ def map_metrics(slam, dataset, mesh) -> dict:
 
 
 def render_frames(slam, dataset) -> dict:
-    """The ``output.n_renders`` frames, on every ``output.render_step``-th pixel: the map
-    rendered alone into ``renders/``, the frame's depth prior into ``priors/``, and the
-    ``*_guided`` figures of renders whose samples follow that prior (how well the map fits
-    the depth it was given, not a map figure)."""
+    """The ``output.n_renders`` frames: the map rendered alone into ``renders/`` and the
+    frame's depth prior into ``priors/`` (every ``output.render_step``-th pixel), and the
+    ``*_guided`` figures of renders whose samples follow that prior (every
+    ``output.eval_step``-th pixel; how well the map fits the depth it was given, not a map
+    figure)."""
     import torch
 
     from neslam.render import render_image
@@ -270,24 +306,27 @@ def render_frames(slam, dataset) -> dict:
     kf_idx = {kf.index for kf in st.keyframes}
     pos_of = {idx: k for k, idx in enumerate(st.indices)}
     frames = render_indices(st.indices, kf_idx, o.n_renders)
-    renders = []
-    s = o.render_step
+    s = o.eval_step
     c = s // 2
-    for i in frames:
+
+    def render(i):  # in a worker thread
         frame = dataset[i]
         T = st.poses[pos_of[i]].float()
-        intr = frame.intrinsics.subsample(s)
-        img = render_image(slam.field, T, intr, r.near, r.far, chunk=o.render_chunk,
-                           n_strat=o.eval_strat, n_surface=o.eval_surface,
-                           prior_passes=o.eval_passes)
-        out.write_render(i, *(img[k].cpu().numpy() for k in ("color", "depth", "std")),
-                         max_depth=r.far)
+        img = render_image(slam.field, T, frame.intrinsics.subsample(o.render_step), r.near,
+                           r.far, chunk=o.render_chunk, n_strat=o.render_strat,
+                           n_surface=o.render_surface, prior_passes=o.eval_passes)
         D, S = (torch.as_tensor(v).float() for v in slam.depth_prior(frame))
-        out.write_prior(i, D.cpu().numpy(), S.cpu().numpy(), max_depth=r.far)
-        g = render_image(slam.field, T, intr, r.near, r.far, chunk=o.render_chunk,
-                         prior_depth=D[c::s, c::s],
+        g = render_image(slam.field, T, frame.intrinsics.subsample(s), r.near, r.far,
+                         chunk=o.render_chunk, prior_depth=D[c::s, c::s],
                          prior_std=torch.clamp(S[c::s, c::s], min=r.surface_std_min),
                          n_strat=o.render_strat, n_surface=o.render_surface)
+        return frame, img, D, S, g
+
+    renders = []
+    for i, (frame, img, D, S, g) in zip(frames, finish_map(render, frames, o.threads)):
+        out.write_render(i, *(img[k].cpu().numpy() for k in ("color", "depth", "std")),
+                         max_depth=r.far)
+        out.write_prior(i, D.cpu().numpy(), S.cpu().numpy(), max_depth=r.far)
         ref = frame.depth_clean if frame.depth_clean is not None else frame.depth
         renders.append({"color": g["color"].cpu().numpy(), "depth": g["depth"].cpu().numpy(),
                         "ref_color": frame.color[c::s, c::s],
@@ -432,6 +471,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         except Exception as e:  # noqa: BLE001
             metrics["errors"]["keypoint_net"] = f"{type(e).__name__}: {e}"
     metrics["timing"] = slam.timings(wall)
+    metrics["timing"]["finish_threads"] = cfg.output.threads or os.cpu_count() or 1
     metrics["timing"]["finish_s"] = time.perf_counter() - t0
     metrics["timing"]["finish_parts_s"] = parts
     begin = getattr(slam, "_t_begin", None)
@@ -440,6 +480,12 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         run_s = time.perf_counter() - begin
         metrics["timing"]["run_s"] = run_s
         metrics["timing"]["run_s_per_frame"] = run_s / max(len(st.poses), 1)
+    proc = process_seconds()
+    if proc is not None:
+        # the whole process so far, start-up and imports included: the speed figure a user
+        # of `neslam run` waits for
+        metrics["timing"]["process_s"] = proc
+        metrics["timing"]["process_s_per_frame"] = proc / max(len(st.poses), 1)
     out.write_metrics(metrics)
     for name, err in metrics["errors"].items():
         out.log(f"WARNING {name}: {err}")

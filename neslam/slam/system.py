@@ -1,15 +1,20 @@
 """NeSLAM: tracking and mapping over an RGB-D sequence, sequential or in two threads.
 
-Sequential mode (default, deterministic for a seed): each frame is tracked, then mapped if it
-is a mapping frame. Parallel mode: the caller's thread tracks while a mapper thread optimises
-the map on queued mapping frames. The mapper owns the live field; after each mapping call it
-publishes a frozen copy under the lock, and the tracker always tracks against the latest copy,
-so neither thread ever reads tensors the other is modifying in place. The tracker never runs
-more than one mapping job ahead (as NICE-SLAM's tracker waits for its mapper).
+Sequential mode: each frame is tracked, then mapped if it is a mapping frame. Parallel mode:
+the caller's thread tracks while a mapper thread optimises the map on queued mapping frames,
+on a fixed schedule, so that ``--parallel --seed S`` gives the same result twice: frame
+``j`` is tracked against the map published by the mapping job of the latest mapping frame
+``k <= j - mapping.every`` (the first frame's map until there is one), waiting for that job
+if it has not finished; the job's refined keyframe poses are applied at the same point. The
+mapper owns the live field and publishes a frozen copy per job, and each job carries the
+keyframe list as it was when it was queued, so neither thread reads what the other changes.
+Both modes are deterministic for a seed; they differ because the parallel tracker sees a map
+up to one mapping interval older.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import logging
 import math
@@ -64,6 +69,8 @@ class RunState:
     position: dict = field(default_factory=dict)  # frame index -> its place in poses
     # bundle adjustment: {frame index: refined pose} from the mapper, not yet applied
     refined: dict = field(default_factory=dict)
+    # parallel mode: frame index -> the mapping frame whose map it was tracked against
+    track_map: dict = field(default_factory=dict)
 
 
 class NeSLAM:
@@ -91,6 +98,7 @@ class NeSLAM:
         self.out: RunFolder | None = None
         self.keypoints = None  # KeypointFrontend in keypoint-tracking mode
         self.odometry = None  # OdometryPrior with tracking.motion_prior=odometry
+        self.stage_s: dict[str, float] = {}  # seconds per stage of the frame loop
 
     # --- set-up ------------------------------------------------------------------------------
     def _make_field(self, points_w: torch.Tensor, pose: torch.Tensor):
@@ -118,6 +126,15 @@ class NeSLAM:
             field_.init_free_space()
         return field_
 
+    @contextlib.contextmanager
+    def _stage(self, name: str):
+        """Add the block's wall time to ``stage_s[name]`` (the tracking thread's stages)."""
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.stage_s[name] = self.stage_s.get(name, 0.0) + time.perf_counter() - t
+
     def _note(self, line: str) -> None:
         log.info(line)
         if self.out is not None:
@@ -139,12 +156,15 @@ class NeSLAM:
                         frame.intrinsics)
 
     # --- the two jobs ------------------------------------------------------------------------
-    def _map(self, kf: Keyframe, first: bool) -> None:
+    def _map(self, kf: Keyframe, first: bool, kfs: list | None = None) -> None:
+        """One mapping job on ``kf``; ``kfs`` is the keyframe list as the job was queued
+        (parallel mode: shallow copies, so bundle adjustment never moves the tracker's)."""
         m = self.cfg.mapping
         pts = frame_points(kf, 4096, self._gen_kf)
         self.mapper.grow_bounds(pts)
-        with self._lock:
-            kfs = list(self.state.keyframes)
+        if kfs is None:
+            with self._lock:
+                kfs = list(self.state.keyframes)
         window = select_window(kfs, kf, self.cfg.window(), self._gen_kf,
                               n_global=m.global_keyframes)
         parts = self.mapper.optimize(window, m.first_iters if first else m.iters)
@@ -154,17 +174,15 @@ class NeSLAM:
         elif parts.get("skipped_nonfinite"):
             self._note(f"frame {kf.index}: {parts['skipped_nonfinite']} mapping iterations had "
                        f"a non-finite loss and were skipped")
-        if self.mapper.refined:
-            with self._lock:
-                self.state.refined.update({i: T.detach().double().cpu()
-                                           for i, T in self.mapper.refined.items()})
+        refined = {i: T.detach().double().cpu() for i, T in self.mapper.refined.items()}
         if self.cfg.mode == "parallel":
             snap = copy.deepcopy(self.field)
-            with self._lock:
-                self._track_field = snap
+            with self._cond:
+                self._published[kf.index] = (snap, refined)
                 self.state.mapped += 1
                 self._cond.notify_all()
         else:
+            self.state.refined.update(refined)
             self.state.mapped += 1
 
     def _track(self, frame: RGBDFrame, kf: Keyframe, guess: torch.Tensor,
@@ -217,9 +235,14 @@ class NeSLAM:
         self.out = RunFolder(out_dir)
         self.out.write_config(cfg)
         self.state = RunState()
+        self.stage_s = {}
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
-        self._gen_kf = torch.Generator().manual_seed(cfg.seed + 3)
+        self._gen_kf = torch.Generator().manual_seed(cfg.seed + 3)  # the mapping jobs'
+        self._gen_prior = torch.Generator().manual_seed(cfg.seed + 5)  # the tracking thread's
+        self._published: dict = {}  # parallel: mapping frame -> (field copy, refined poses)
+        self._map_jobs: list[int] = []  # parallel: mapping frames queued, in order
+        self._tracked_map: int | None = None  # parallel: the job whose map tracking uses
         self.tracker = Tracker(cfg, cfg.tracking_lr(), cfg.seed, self.device)
         if cfg.tracking.selector == "keypoints" and not cfg.mapping_only:
             from neslam.slam.keypoint_tracking import KeypointFrontend
@@ -233,6 +256,9 @@ class NeSLAM:
                                           cfg.tracking.odometry_points)
         t_start = time.perf_counter()
         self._frames(dataset, gt)
+        for k in sorted(self._published):  # parallel: refined poses tracking never took up
+            if self._tracked_map is None or k > self._tracked_map:
+                self.state.refined.update(self._published[k][1])
         self._apply_refined()
         wall = time.perf_counter() - t_start
         self._write_trajectory()
@@ -247,31 +273,39 @@ class NeSLAM:
         bar = tqdm(range(len(dataset)), desc="neslam run", unit="frame", dynamic_ncols=True)
         try:
             for i in bar:
+                if cfg.mode == "parallel":
+                    with self._stage("wait_for_map"):
+                        self._take_map(i, worker_error)
+                    st.track_map[i] = self._tracked_map
                 self._apply_refined()
-                frame = dataset[i]
+                with self._stage("load"):
+                    frame = dataset[i]
                 pose = self._frame_pose(frame, gt, i)
                 if pose is None:
                     continue
-                kf = self._prepare(frame, pose)
-                det = self.keypoints.detect(kf.color, kf.depth) if self.keypoints else None
+                with self._stage("prior"):
+                    kf = self._prepare(frame, pose)
+                with self._stage("detection"):
+                    det = self.keypoints.detect(kf.color, kf.depth) if self.keypoints else None
                 if not st.poses and self.field is None:
                     self.field = self._make_field(frame_points(kf, 4096, self._gen_kf), kf.pose)
                     self.mapper = Mapper(self.field, cfg, cfg.seed)
-                    self._track_field = copy.deepcopy(self.field) if cfg.mode == "parallel" \
-                        else self.field
+                    self._track_field = self.field
                 elif st.poses and not cfg.mapping_only:
                     guess = constant_velocity(st.poses[-1], st.poses[-2] if len(st.poses) > 1
                                               else None)
                     ok = False
                     if self.odometry is not None:
-                        guess, ok = self.odometry.guess(frame, guess)
+                        with self._stage("odometry"):
+                            guess, ok = self.odometry.guess(frame, guess)
                         if not ok:  # the previous frame is always remembered here
                             self._note(f"frame {frame.index}: RGB-D odometry failed or jumped; "
                                        f"constant-velocity guess used")
                     if st.mapped == 0:
                         pose = guess  # nothing mapped yet: nothing to track against
                     else:
-                        pose = self._track(frame, kf, guess, det, ok)
+                        with self._stage("tracking"):
+                            pose = self._track(frame, kf, guess, det, ok)
                     kf.pose = pose.to(self.device).float()
                 if det is not None:
                     self.keypoints.remember(det, kf.pose, frame.index)
@@ -288,9 +322,11 @@ class NeSLAM:
                     fld = self._track_field if cfg.mode == "parallel" else self.field
                     if self.keypoints is not None:
                         self.keypoints.remember_keyframe(det, kf.pose, frame.index)
-                        self.keypoints.maybe_refine(kf, fld)
+                        with self._stage("refinement"):
+                            self.keypoints.maybe_refine(kf, fld)
                     if getattr(self.depth_prior, "online", False):
-                        self._update_prior(frame, kf, fld)
+                        with self._stage("prior_online"):
+                            self._update_prior(frame, kf, fld)
                 if cfg.mode == "parallel" and worker is None:
                     worker = threading.Thread(target=self._worker, args=(jobs, worker_error),
                                               name="neslam-mapper", daemon=True)
@@ -320,6 +356,9 @@ class NeSLAM:
             return
         from neslam.geometry import pose_inverse
 
+        for kf in st.keyframes:  # parallel mode: the mapper refined copies of them
+            if kf.index in refined:
+                kf.pose = refined[kf.index].to(kf.pose)
         moved = {}
         for index, T in sorted(refined.items()):
             p = st.position.get(index)
@@ -360,7 +399,7 @@ class NeSLAM:
         from neslam.slam.priors import sample_pixels
 
         r, n = self.cfg.render, self.cfg.prior.online_rays
-        uv = sample_pixels(kf.depth > 0, n, self._gen_kf).to(self.device)
+        uv = sample_pixels(kf.depth > 0, n, self._gen_prior).to(self.device)
         K = kf.intrinsics.matrix_tensor(self.device)
         o, d = pixel_rays(uv[None], K, kf.pose[None])
         D = kf.depth[uv[:, 1].long(), uv[:, 0].long()]
@@ -390,22 +429,47 @@ class NeSLAM:
         if not (first or kf.index % cfg.mapping.every == 0):
             return
         st.queued += 1
-        if cfg.mode == "sequential" or first:
+        if cfg.mode == "sequential":
             self._map(kf, first)
             return
+        kfs = [copy.copy(k) for k in st.keyframes]
+        job = next((k for k in kfs if k.index == kf.index), None) or copy.copy(kf)
+        self._map_jobs.append(kf.index)
+        if first:
+            self._map(job, first, kfs)
+            self._take_map(kf.index + 1, [])
+            return
+        jobs.put((job, kfs))
+
+    def _take_map(self, i: int, errors: list) -> None:
+        """Parallel mode: before frame ``i``, switch tracking to the map of the latest mapping
+        job of a frame ``<= i - mapping.every`` (the first job's until there is one), waiting
+        for it, and take up its refined poses. The schedule alone decides: no timing."""
+        due = [k for k in self._map_jobs if k <= i - self.cfg.mapping.every]
+        k = due[-1] if due else (self._map_jobs[0] if self._map_jobs else None)
+        if k is None or k == self._tracked_map:
+            return
         with self._cond:
-            # at most one mapping job in flight: tracking stays within `every` frames of the map
-            jobs.put(kf)
-            while st.mapped < st.queued - 1:
+            while k not in self._published and not errors:
                 self._cond.wait(timeout=1.0)
+            if errors:
+                raise errors[0]
+            done = sorted(j for j in self._published if j <= k)
+            for j in done:  # in job order: a later job's refinement wins
+                if self._tracked_map is None or j > self._tracked_map:
+                    self.state.refined.update(self._published[j][1])
+            self._track_field = self._published[k][0]
+            for j in done[:-1]:
+                del self._published[j]
+        self._tracked_map = k
 
     def _worker(self, jobs: queue.Queue, errors: list) -> None:
         while True:
-            kf = jobs.get()
-            if kf is None:
+            job = jobs.get()
+            if job is None:
                 return
             try:
-                self._map(kf, first=False)
+                self._map(job[0], first=False, kfs=job[1])
             except BaseException as e:  # re-raised in the tracking thread
                 errors.append(e)
                 with self._cond:
@@ -440,6 +504,10 @@ class NeSLAM:
             "peak_rss_mb": peak_mb,
             "threads": torch.get_num_threads(),
             "mode": self.cfg.mode,
+            # seconds per stage: the tracking thread's, and mapping (the mapper thread's in
+            # parallel mode, where stages overlap and add up to more than wall_s)
+            "stages_s": {**self.stage_s,
+                         "mapping": self.mapper.stats.seconds if st.poses else 0.0},
         }
         if self.device.type == "cuda":
             out["peak_cuda_mb"] = torch.cuda.max_memory_allocated(self.device) / 2**20

@@ -87,6 +87,14 @@ def test_run_folder_has_all_outputs(seq_run):
     assert len(views) == 1 and cv2.imread(str(views[0])).shape == (60, 80, 3)
     t = on_disk["timing"]
     assert t["frames"] == len(ds) and t["tracking_ms_per_iter"] > 0 and t["mapping_ms_per_iter"] > 0
+    # the stages of the frame loop, and the whole process (this test's too) around the run
+    assert {"load", "prior", "tracking", "mapping"} <= set(t["stages_s"])
+    assert sum(t["stages_s"].values()) <= t["wall_s"] + 1e-6  # sequential: they do not overlap
+    assert t["process_s"] > t["run_s"] > t["wall_s"] + t["finish_s"] - 1e-3
+    # the finish rendered its views in one Python thread per core (output.threads=0)
+    import os
+
+    assert t["threads"] == 1 and t["finish_threads"] == os.cpu_count()
     ate = on_disk["trajectory"]["ate_rmse_cm"]
     assert metrics["trajectory"]["ate_rmse_cm"] == pytest.approx(ate)
     # first pose anchors the map at GT; tracking starts from there
@@ -104,13 +112,24 @@ def test_sequential_is_deterministic(tiny_room, fast_cfg, tmp_path):
     assert not np.array_equal(runs["a"], runs["c"])  # the seed really drives the sampling
 
 
-def test_parallel_mode_runs(tiny_room, fast_cfg, tmp_path):
-    ds = open_dataset(tiny_room, max_frames=6)
-    m = NeSLAM(fast_cfg("mode=parallel", "output.n_renders=0", "output.mesh=false")).run(
-        ds, tmp_path / "par")
-    _, poses = read_tum_trajectory(tmp_path / "par" / "trajectory.txt")
-    assert len(poses) == 6 and np.isfinite(poses).all()
-    assert m["timing"]["mode"] == "parallel" and m["timing"]["mapping_calls"] == 3
+def test_parallel_mode_is_deterministic_on_its_fixed_schedule(tiny_room, fast_cfg, tmp_path):
+    ds = open_dataset(tiny_room, max_frames=7)
+    cfg = fast_cfg("mode=parallel", "output.n_renders=0", "output.mesh=false",
+                   "output.eval_views=0")
+    every = cfg.mapping.every
+    runs = {}
+    for name in ("a", "b"):
+        slam = NeSLAM(cfg)
+        m = slam.run(ds, tmp_path / name)
+        _, runs[name] = read_tum_trajectory(tmp_path / name / "trajectory.txt")
+        assert m["timing"]["mode"] == "parallel" and m["timing"]["mapping_calls"] == 4
+        # frame j tracks against the map of the latest mapping frame <= j - every (frame 0's
+        # until there is one), whatever the threads' timing
+        jobs = [0] + [k for k in range(1, 7) if k % every == 0]
+        want = {j: max([k for k in jobs if k <= j - every] or [0]) for j in range(1, 7)}
+        assert {j: slam.state.track_map[j] for j in range(1, 7)} == want
+    assert len(runs["a"]) == 7 and np.isfinite(runs["a"]).all()
+    np.testing.assert_array_equal(runs["a"], runs["b"])
 
 
 def test_empty_depth_frame_is_skipped_and_logged(tiny_room, fast_cfg, tmp_path):
@@ -253,10 +272,14 @@ def test_frames_after_a_refined_keyframe_move_with_it(fast_cfg):
              for i in range(6)]
     st = slam.state = RunState(poses=list(poses), indices=list(range(6)),
                                position={i: i for i in range(6)})
-    st.keyframes = [SimpleNamespace(index=0), SimpleNamespace(index=3)]
+    st.keyframes = [SimpleNamespace(index=0, pose=poses[0].float()),
+                    SimpleNamespace(index=3, pose=poses[3].float())]
     new0 = poses[0] @ se3_exp(torch.tensor([[0.0, 0.02, 0.0, 0.05, 0.0, 0.0]]).double())[0]
     st.refined = {0: new0}
     slam._apply_refined()
+    # the keyframe takes its refined pose too (parallel mode refines copies of it)
+    torch.testing.assert_close(st.keyframes[0].pose, new0.float())
+    assert torch.equal(st.keyframes[1].pose, poses[3].float())
     C = new0 @ pose_inverse(poses[0])
     for i in (1, 2):  # tracked from keyframe 0: moved with it, their relative pose kept
         torch.testing.assert_close(pose_inverse(st.poses[0]) @ st.poses[i],
@@ -265,3 +288,20 @@ def test_frames_after_a_refined_keyframe_move_with_it(fast_cfg):
     for i in (3, 4, 5):  # keyframe 3 and what follows it stay
         assert torch.equal(st.poses[i], poses[i])
     assert st.refined == {}
+
+
+def test_finish_renders_views_in_threads_with_the_same_figures(tiny_room, fast_cfg, tmp_path):
+    import trimesh
+
+    from neslam.slam.outputs import map_metrics
+
+    ds = open_dataset(tiny_room, max_frames=5)
+    slam = NeSLAM(fast_cfg("output.n_renders=0", "output.eval_views=5"))
+    slam.run(ds, tmp_path / "r")
+    mesh = trimesh.load(tmp_path / "r" / "mesh.ply", process=False)
+    figures = {}
+    for threads in (1, 2):
+        slam.cfg.output.threads = threads
+        figures[threads] = map_metrics(slam, ds, mesh)
+    assert figures[1]["n_views"] == 5 and np.isfinite(figures[1]["depth_l1_cm"])
+    assert figures[1] == figures[2]
