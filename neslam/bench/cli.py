@@ -1,4 +1,4 @@
-"""``neslam bench --config configs/bench.yaml --out DIR``."""
+"""``neslam bench --config configs/bench.yaml --out DIR [--workers N] [--scheduler ADDR]``."""
 
 from __future__ import annotations
 
@@ -17,6 +17,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=int, help="timing repeats per row (overrides the config)")
     p.add_argument("--device", help="device for the neural system (cpu, cuda)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="run each (dataset, method, seed) as a task on a local Dask cluster of "
+                        "N one-thread worker processes (default 0: serially in this process; "
+                        "needs dask[distributed])")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="send the runs to this Dask scheduler's workers (e.g. "
+                        "tcp://host:8786) instead of starting a local cluster")
 
 
 def main(args) -> int:
@@ -37,8 +44,17 @@ def main(args) -> int:
         bad = sorted(set(names or []) - set(known))
         if bad:
             raise ConfigError(flag, f"unknown name(s) {bad}; known: {known}")
-    result = run_suite(cfg, args.out, progress=not args.quiet, only_datasets=args.datasets,
-                       only_methods=args.methods)
+    if args.workers < 0:
+        raise ConfigError("--workers", f"must be >= 0, got {args.workers}")
+    if args.workers or args.scheduler:
+        from neslam.bench.distributed import run_suite_distributed
+
+        result = run_suite_distributed(cfg, args.out, workers=args.workers,
+                                       scheduler=args.scheduler, progress=not args.quiet,
+                                       only_datasets=args.datasets, only_methods=args.methods)
+    else:
+        result = run_suite(cfg, args.out, progress=not args.quiet,
+                           only_datasets=args.datasets, only_methods=args.methods)
     paths = write_report(result, Path(args.out))
     print(markdown_table(result["rows"]))
     print(f"wrote {paths['md']} and {paths['json']}")

@@ -74,6 +74,9 @@ def results_markdown(result: dict) -> str:
            f"per-frame tracking time. ATE is SE(3)-aligned (Sim(3) for COLMAP, monocular), "
            f"RPE over {meta['rpe_delta']} frames. Acc/Comp: TSDF or neural mesh vs the GT mesh, "
            f"completion counted on GT surface seen by the cameras.", ""]
+    if meta.get("workers"):
+        out[-2] += (f" Runs were Dask tasks on {meta['workers']} workers sharing machines: "
+                    f"times are contended (time ratios too); compare them with care.")
     by_ds: dict = {}
     for r in result["rows"]:
         by_ds.setdefault(r["dataset"], []).append(r)
