@@ -277,14 +277,15 @@ class Mapper:
                                   t_cfg.min_valid_pixels)
         return loss, {k: float(v.detach()) for k, v in parts.items()}, l_pose
 
-    def optimize(self, window: list[Keyframe], iters: int) -> dict:
+    def optimize(self, window: list[Keyframe], iters: int, on_iter=None) -> dict:
         """Run ``iters`` mapping iterations on ``window``; returns the last losses, with
         ``skipped_nonfinite`` (iterations whose loss was NaN / inf, not applied) and
         ``rolled_back`` (True when the map went non-finite anyway and was restored to what
         it was before the call).
 
         With ``mapping.pose_lr`` > 0 the keyframes' ``pose`` attributes are replaced by their
-        refined poses (also in :attr:`refined`, by frame index).
+        refined poses (also in :attr:`refined`, by frame index). ``on_iter(done)``, when
+        given, is called between iterations with the number done so far (1 .. iters - 1).
         """
         m = self.cfg.mapping
         opt, lrs = self._optimizer()
@@ -297,6 +298,8 @@ class Mapper:
         ba = self.ba is not None and self.ba.begin(window)
         self.refined = {}
         for it in range(iters):
+            if on_iter is not None and it > 0:
+                on_iter(it)
             stage = stage_of(it, iters, m.mid_ratio, m.fine_ratio)
             for group in opt.param_groups:
                 group["lr"] = lrs[stage].get(group["name"], 0.0)

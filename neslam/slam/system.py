@@ -41,6 +41,12 @@ from neslam.slam.tracker import Tracker, TrackTarget, constant_velocity, orthono
 log = logging.getLogger("neslam.slam")
 
 
+def publish_points(iters: int, every: int) -> list[int]:
+    """Iteration counts after which a parallel mapping job of ``iters`` iterations publishes
+    its map for the ``every - 1`` frames tracked while it runs (see ``NeSLAM._map_key``)."""
+    return sorted({q * iters // every for q in range(1, every)} - {0, iters})
+
+
 def dataset_kind(dataset: RGBDDataset) -> str:
     """Preset family of a dataset: synthetic scenes are TUM-layout folders with a GT mesh."""
     root = Path(getattr(dataset, "root", "."))
@@ -167,7 +173,16 @@ class NeSLAM:
                 kfs = list(self.state.keyframes)
         window = select_window(kfs, kf, self.cfg.window(), self._gen_kf,
                               n_global=m.global_keyframes)
-        parts = self.mapper.optimize(window, m.first_iters if first else m.iters)
+        iters = m.first_iters if first else m.iters
+        on_iter = None
+        if self.cfg.mode == "parallel" and not first:
+            stops = set(publish_points(iters, m.every))
+
+            def on_iter(done: int) -> None:  # in the mapper thread, between iterations
+                if done in stops:
+                    self._publish((kf.index, done), copy.deepcopy(self.field), None)
+
+        parts = self.mapper.optimize(window, iters, on_iter)
         if parts.get("rolled_back"):
             self._note(f"frame {kf.index}: the map went non-finite while mapping; this mapping "
                        f"call was rolled back")
@@ -176,14 +191,19 @@ class NeSLAM:
                        f"a non-finite loss and were skipped")
         refined = {i: T.detach().double().cpu() for i, T in self.mapper.refined.items()}
         if self.cfg.mode == "parallel":
-            snap = copy.deepcopy(self.field)
-            with self._cond:
-                self._published[kf.index] = (snap, refined)
-                self.state.mapped += 1
-                self._cond.notify_all()
+            self._publish((kf.index, iters), copy.deepcopy(self.field), refined)
         else:
             self.state.refined.update(refined)
             self.state.mapped += 1
+
+    def _publish(self, key: tuple[int, int], field_copy, refined: dict | None) -> None:
+        """Parallel mode: the map after ``key = (mapping frame, iterations done)``; a job's
+        last key carries its refined poses (``refined`` not None) and counts it as mapped."""
+        with self._cond:
+            self._published[key] = (field_copy, refined)
+            if refined is not None:
+                self.state.mapped += 1
+            self._cond.notify_all()
 
     def _track(self, frame: RGBDFrame, kf: Keyframe, guess: torch.Tensor,
                det=None, odometry_ok: bool = False) -> torch.Tensor:
@@ -240,9 +260,12 @@ class NeSLAM:
         self._cond = threading.Condition(self._lock)
         self._gen_kf = torch.Generator().manual_seed(cfg.seed + 3)  # the mapping jobs'
         self._gen_prior = torch.Generator().manual_seed(cfg.seed + 5)  # the tracking thread's
-        self._published: dict = {}  # parallel: mapping frame -> (field copy, refined poses)
-        self._map_jobs: list[int] = []  # parallel: mapping frames queued, in order
-        self._tracked_map: int | None = None  # parallel: the job whose map tracking uses
+        # parallel mode: (mapping frame, iterations done) -> (field copy, refined poses or
+        # None before the job's end); the jobs queued, in order; the key tracking uses
+        self._published: dict = {}
+        self._map_jobs: list[int] = []
+        self._tracked_map: tuple[int, int] | None = None
+        self._applied: set[int] = set()  # jobs whose refined poses were taken up
         self.tracker = Tracker(cfg, cfg.tracking_lr(), cfg.seed, self.device)
         if cfg.tracking.selector == "keypoints" and not cfg.mapping_only:
             from neslam.slam.keypoint_tracking import KeypointFrontend
@@ -256,9 +279,9 @@ class NeSLAM:
                                           cfg.tracking.odometry_points)
         t_start = time.perf_counter()
         self._frames(dataset, gt)
-        for k in sorted(self._published):  # parallel: refined poses tracking never took up
-            if self._tracked_map is None or k > self._tracked_map:
-                self.state.refined.update(self._published[k][1])
+        for key in sorted(self._published):  # parallel: refined poses not yet taken up
+            if self._published[key][1] is not None and key[0] not in self._applied:
+                self.state.refined.update(self._published[key][1])
         self._apply_refined()
         wall = time.perf_counter() - t_start
         self._write_trajectory()
@@ -437,31 +460,53 @@ class NeSLAM:
         self._map_jobs.append(kf.index)
         if first:
             self._map(job, first, kfs)
-            self._take_map(kf.index + 1, [])
             return
         jobs.put((job, kfs))
 
+    def _map_key(self, i: int) -> tuple[int, int] | None:
+        """Parallel mode: the map frame ``i`` tracks against, as (mapping frame, iterations).
+
+        With ``k`` the latest mapping frame before ``i`` and ``q = i - k``: the map after
+        ``floor((q - 1) * iters / every)`` of job ``k``'s iterations, i.e. the previous job's
+        last map for ``q = 1`` and job ``k``'s last one from ``q = every + 1`` on (the first
+        job, run before any tracking, always its last). Each frame thus tracks against the map
+        one frame's share of mapping iterations behind what the sequential mode would use,
+        while that job runs beside it.
+        """
+        jobs = [k for k in self._map_jobs if k < i]
+        if not jobs:
+            return None
+        m = self.cfg.mapping
+        k = jobs[-1]
+        if len(jobs) == 1:  # the first job: mapped before frame 1 was tracked
+            return (k, m.first_iters)
+        done = (i - k - 1) * m.iters // m.every
+        if done <= 0:
+            prev = jobs[-2]
+            return (prev, m.first_iters if len(jobs) == 2 else m.iters)
+        return (k, min(done, m.iters))
+
     def _take_map(self, i: int, errors: list) -> None:
-        """Parallel mode: before frame ``i``, switch tracking to the map of the latest mapping
-        job of a frame ``<= i - mapping.every`` (the first job's until there is one), waiting
-        for it, and take up its refined poses. The schedule alone decides: no timing."""
-        due = [k for k in self._map_jobs if k <= i - self.cfg.mapping.every]
-        k = due[-1] if due else (self._map_jobs[0] if self._map_jobs else None)
-        if k is None or k == self._tracked_map:
+        """Parallel mode: before frame ``i``, switch tracking to the map :meth:`_map_key`
+        names, waiting for it, and take up the refined poses of the jobs finished by then.
+        The schedule alone decides: no timing."""
+        key = self._map_key(i)
+        if key is None or key == self._tracked_map:
             return
         with self._cond:
-            while k not in self._published and not errors:
+            while key not in self._published and not errors:
                 self._cond.wait(timeout=1.0)
             if errors:
                 raise errors[0]
-            done = sorted(j for j in self._published if j <= k)
-            for j in done:  # in job order: a later job's refinement wins
-                if self._tracked_map is None or j > self._tracked_map:
-                    self.state.refined.update(self._published[j][1])
-            self._track_field = self._published[k][0]
-            for j in done[:-1]:
-                del self._published[j]
-        self._tracked_map = k
+            for k in sorted(self._published):  # in job order: a later job's refinement wins
+                refined = self._published[k][1]
+                if k <= key and refined is not None and k[0] not in self._applied:
+                    self.state.refined.update(refined)
+                    self._applied.add(k[0])
+            self._track_field = self._published[key][0]
+            for k in [k for k in self._published if k < key]:
+                del self._published[k]
+        self._tracked_map = key
 
     def _worker(self, jobs: queue.Queue, errors: list) -> None:
         while True:

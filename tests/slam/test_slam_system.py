@@ -123,11 +123,12 @@ def test_parallel_mode_is_deterministic_on_its_fixed_schedule(tiny_room, fast_cf
         m = slam.run(ds, tmp_path / name)
         _, runs[name] = read_tum_trajectory(tmp_path / name / "trajectory.txt")
         assert m["timing"]["mode"] == "parallel" and m["timing"]["mapping_calls"] == 4
-        # frame j tracks against the map of the latest mapping frame <= j - every (frame 0's
-        # until there is one), whatever the threads' timing
-        jobs = [0] + [k for k in range(1, 7) if k % every == 0]
-        want = {j: max([k for k in jobs if k <= j - every] or [0]) for j in range(1, 7)}
-        assert {j: slam.state.track_map[j] for j in range(1, 7)} == want
+        # frame k + q tracks against the map after (q - 1) / every of job k's iterations
+        # (every = 2, iters = 3, first_iters = 10; jobs at frames 0, 2, 4, 6), whatever the
+        # threads' timing
+        assert every == 2 and cfg.mapping.iters == 3 and cfg.mapping.first_iters == 10
+        assert slam.state.track_map == {0: None, 1: (0, 10), 2: (0, 10), 3: (0, 10),
+                                        4: (2, 1), 5: (2, 3), 6: (4, 1)}
     assert len(runs["a"]) == 7 and np.isfinite(runs["a"]).all()
     np.testing.assert_array_equal(runs["a"], runs["b"])
 
