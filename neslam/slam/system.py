@@ -2,14 +2,15 @@
 
 Sequential mode: each frame is tracked, then mapped if it is a mapping frame. Parallel mode:
 the caller's thread tracks while a mapper thread optimises the map on queued mapping frames,
-on a fixed schedule, so that ``--parallel --seed S`` gives the same result twice: frame
-``j`` is tracked against the map published by the mapping job of the latest mapping frame
-``k <= j - mapping.every`` (the first frame's map until there is one), waiting for that job
-if it has not finished; the job's refined keyframe poses are applied at the same point. The
-mapper owns the live field and publishes a frozen copy per job, and each job carries the
-keyframe list as it was when it was queued, so neither thread reads what the other changes.
-Both modes are deterministic for a seed; they differ because the parallel tracker sees a map
-up to one mapping interval older.
+on a fixed schedule, so that ``--parallel --seed S`` gives the same result twice: with ``k``
+the latest mapping frame before frame ``k + q``, that frame tracks against the map after
+``(q - 1) / mapping.every`` of job ``k``'s iterations (the previous job's last map for
+``q = 1``), waiting for it if the mapper is not there yet; the refined keyframe poses of the
+jobs finished by then are taken up at the same point. The mapper owns the live field and
+publishes frozen copies between iterations, and each job carries the keyframe list as it was
+when it was queued, so neither thread reads what the other changes. Both modes are
+deterministic for a seed; they differ because the parallel tracker sees each map one frame's
+share of mapping iterations earlier.
 """
 
 from __future__ import annotations
