@@ -3,9 +3,10 @@
 For each dataset, mode (sequential / parallel) and seed, `neslam run` runs as its own process
 and is timed from outside (start-up, frame loop and finish: what a user waits for). Its
 metrics.json gives the per-stage breakdown (load, prior, detection, odometry guess, tracking,
-mapping, refinement, waiting for the map, finish parts, start-up), ATE, map figures and peak
-RSS. OpenCV RGB-D odometry runs on the same frames in the same invocation, so the ratio
-against it is measured on the same machine in the same state. Writes ``OUT/results.json``
+mapping, refinement, waiting for the map, finish parts, start-up), the cores the frame loop
+kept busy (its CPU time over its wall time), ATE, map figures and peak RSS. OpenCV RGB-D
+odometry runs on the same frames in the same invocation, so the ratio against it is measured
+on the same machine in the same state. Writes ``OUT/results.json``
 and ``OUT/results.md`` (means and spread over seeds).
 
     .venv/bin/python benchmarks/speed.py --synth 100 --data ../shared/data/tum_fr1_rpy_200 \\
@@ -35,6 +36,7 @@ FIGURES = [  # (key, label, format)
     ("process_s_per_frame", "s/frame (whole process)", "{:.2f}"),
     ("loop_s_per_frame", "s/frame (frame loop)", "{:.2f}"),
     ("x_odometry", "x OpenCV odometry", "{:.0f}"),
+    ("loop_cores", "cores busy (frame loop)", "{:.2f}"),
     ("ate_rmse_cm", "ATE cm", "{:.2f}"),
     ("depth_l1_cm", "Depth L1 cm", "{:.2f}"),
     ("psnr_db", "PSNR dB", "{:.2f}"),
@@ -42,16 +44,19 @@ FIGURES = [  # (key, label, format)
 ]
 
 
-def odometry_s_per_frame(data: Path, resolution: str, max_frames: int | None) -> float:
-    """Mean seconds per frame of OpenCV RGB-D odometry (frame loading excluded)."""
+def odometry_s_per_frame(data: Path, resolution: str, max_frames: int | None,
+                         repeats: int = 3) -> float:
+    """Seconds per frame of OpenCV RGB-D odometry (frame loading excluded): the fastest of
+    ``repeats`` passes, as its first pass runs up to 1.7x slower (measured)."""
     from neslam.baselines.common import run_tracker
     from neslam.baselines.dense_odometry import DenseOdometry
     from neslam.data import open_dataset
     from neslam.slam.cli import parse_resolution
 
     ds = open_dataset(data, resolution=parse_resolution(resolution), max_frames=max_frames)
-    res = run_tracker(DenseOdometry(), ds, "odometry", progress=False)
-    return float(np.mean(res.frame_times))
+    return min(float(np.mean(run_tracker(DenseOdometry(), ds, "odometry",
+                                         progress=False).frame_times))
+               for _ in range(repeats))
 
 
 def run_once(data: Path, out: Path, mode: str, seed: int, resolution: str,
@@ -89,6 +94,7 @@ def figures(m: dict, odo: float) -> dict:
         "process_s_per_frame": whole / n,
         "loop_s_per_frame": t["s_per_frame"],
         "x_odometry": (whole / n) / odo if odo > 0 else np.nan,
+        "loop_cores": t.get("loop_cores", np.nan),
         "ate_rmse_cm": m.get("trajectory", {}).get("ate_rmse_cm", np.nan),
         "depth_l1_cm": img.get("depth_l1_cm", np.nan),
         "psnr_db": img.get("psnr_db", np.nan),

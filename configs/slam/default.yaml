@@ -124,7 +124,7 @@ mesh:
 output:
   eval_views: 50
   eval_step: 8
-  eval_strat: 8
+  eval_strat: 16
   eval_surface: 16
   eval_passes: 2
   floater_tol: 0.05

@@ -296,7 +296,7 @@ class OutputConfig:
     # eval_passes coarse-to-fine passes of eval_strat + eval_surface samples per ray
     eval_views: int = 50
     eval_step: int = 8
-    eval_strat: int = 8
+    eval_strat: int = 16
     eval_surface: int = 16
     eval_passes: int = 2
     floater_tol: float = 0.05  # metres in front of an observed depth that count as floater

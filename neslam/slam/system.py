@@ -279,7 +279,9 @@ class NeSLAM:
                                           cfg.tracking.max_rotation_deg,
                                           cfg.tracking.odometry_points)
         t_start = time.perf_counter()
+        cpu_start = time.process_time()  # every thread's CPU time: the cores the loop used
         self._frames(dataset, gt)
+        self._loop_cpu_s = time.process_time() - cpu_start
         for key in sorted(self._published):  # parallel: refined poses not yet taken up
             if self._published[key][1] is not None and key[0] not in self._applied:
                 self.state.refined.update(self._published[key][1])
@@ -550,6 +552,8 @@ class NeSLAM:
             "peak_rss_mb": peak_mb,
             "threads": torch.get_num_threads(),
             "mode": self.cfg.mode,
+            "loop_cpu_s": getattr(self, "_loop_cpu_s", math.nan),
+            "loop_cores": getattr(self, "_loop_cpu_s", math.nan) / max(wall, 1e-9),
             # seconds per stage: the tracking thread's, and mapping (the mapper thread's in
             # parallel mode, where stages overlap and add up to more than wall_s)
             "stages_s": {**self.stage_s,

@@ -31,6 +31,7 @@ def test_speed_benchmark_reports_modes_stages_and_odometry_ratio(tiny_room, fast
         for name in ("load", "prior", "tracking", "mapping", "finish", "start-up"):
             assert stages[name] > 0, (mode, name)
         assert math.isfinite(run["ate_rmse_cm"])
+        assert 0.5 < run["loop_cores"] < 2.5, mode  # CPU time over wall time of the loop
     assert "wait_for_map" in res["modes"]["parallel"]["runs"][0]["stages_s_per_frame"]
     md = (tmp_path / "results.md").read_text()
     assert "| sequential |" in md and "| parallel |" in md and "start-up" in md
