@@ -174,13 +174,9 @@ def main(argv=None) -> int:
     out = Path(args.out)
     datasets = [Path(d) for d in args.data]
     if args.synth:
-        from neslam.data.synth import generate
+        from benchmarks.common import synthetic_room
 
-        room = out / f"room{args.synth}"
-        if not (room / "rgb.txt").is_file():
-            generate(room, n_frames=args.synth, width=320, height=240, seed=0, noise="default",
-                     overwrite=True)
-        datasets.insert(0, room)
+        datasets.insert(0, synthetic_room(out, args.synth))
     results = {}
     for data in datasets:
         synthetic = (data / "mesh.ply").is_file()

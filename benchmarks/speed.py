@@ -171,13 +171,9 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     datasets = [Path(d) for d in args.data]
     if args.synth:
-        from neslam.data.synth import generate
+        from benchmarks.common import synthetic_room
 
-        room = out / f"room{args.synth}"
-        if not (room / "rgb.txt").is_file():
-            generate(room, n_frames=args.synth, width=320, height=240, seed=0, noise="default",
-                     overwrite=True)
-        datasets.insert(0, room)
+        datasets.insert(0, synthetic_room(out, args.synth))
     meta = {"resolution": args.resolution, "device": args.device, "seeds": args.seeds,
             "cpus": os.cpu_count(), "sets": args.set, "max_frames": args.max_frames}
     results: dict = {}
