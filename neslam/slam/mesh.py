@@ -28,11 +28,23 @@ def grid_points(lo: np.ndarray, hi: np.ndarray, voxel: float) -> tuple[np.ndarra
 
 
 @torch.no_grad()
-def sdf_volume(field, lo, hi, voxel: float, chunk: int = 65536, device="cpu") -> np.ndarray:
-    """Fine SDF sampled on the lattice of :func:`grid_points` ``(X, Y, Z)``."""
+def sdf_volume(field, lo, hi, voxel: float, chunk: int = 65536, device="cpu",
+               threads: int = 1) -> np.ndarray:
+    """Fine SDF sampled on the lattice of :func:`grid_points` ``(X, Y, Z)``; ``threads`` Python
+    threads decode its chunks side by side (the same values)."""
     pts, shape = grid_points(lo, hi, voxel)
     x = torch.from_numpy(pts).to(device)
-    return field.sdf(x, chunk=chunk).reshape(shape).cpu().numpy()
+    if threads <= 1 or x.shape[0] <= chunk:
+        return field.sdf(x, chunk=chunk).reshape(shape).cpu().numpy()
+    from concurrent.futures import ThreadPoolExecutor
+
+    def decode(c: torch.Tensor) -> torch.Tensor:  # no_grad is per thread
+        with torch.no_grad():
+            return field.sdf(c, chunk=chunk)
+
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="neslam-mesh") as pool:
+        parts = list(pool.map(decode, torch.split(x, chunk)))
+    return torch.cat(parts).reshape(shape).cpu().numpy()
 
 
 def keyframe_visibility(vertices: torch.Tensor, keyframes, depth_tol: float,
@@ -89,7 +101,8 @@ def observed_bounds(keyframes, margin: float) -> tuple[np.ndarray, np.ndarray] |
 
 def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
                  depth_tol: float = 0.1, chunk: int = 65536, free_space_tol: float = 0.0,
-                 min_component: int = 0, stats: dict | None = None) -> trimesh.Trimesh:
+                 min_component: int = 0, stats: dict | None = None,
+                 threads: int = 1) -> trimesh.Trimesh:
     """Coloured, culled triangle mesh of the zero level set (world frame, metres).
 
     Returns an empty mesh (no faces) when the SDF has no zero crossing in the seen space.
@@ -103,7 +116,7 @@ def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
     lo, hi = (fb[0], fb[1]) if ob is None else (np.maximum(ob[0], fb[0]), np.minimum(ob[1], fb[1]))
     if np.any(hi - lo < 2 * voxel):
         return trimesh.Trimesh()
-    vol = sdf_volume(field, lo, hi, voxel, chunk, device)
+    vol = sdf_volume(field, lo, hi, voxel, chunk, device, threads)
     if not (vol.min() < 0 < vol.max()):
         return trimesh.Trimesh()
     verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(voxel,) * 3)

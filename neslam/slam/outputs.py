@@ -415,7 +415,8 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
             try:
                 mesh = extract_mesh(slam.field, st.keyframes, cfg.mesh.voxel, cfg.mesh.cull,
                                     cfg.mesh.depth_tol, cfg.mesh.chunk, cfg.mesh.free_space_tol,
-                                    cfg.mesh.min_component, stats)
+                                    cfg.mesh.min_component, stats,
+                                    threads=cfg.output.threads or os.cpu_count() or 1)
             except Exception as e:  # noqa: BLE001 - recorded, the rest of the outputs still matter
                 metrics["errors"]["mesh"] = f"{type(e).__name__}: {e}"
         out.write_mesh(mesh)

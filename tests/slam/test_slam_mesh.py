@@ -69,3 +69,16 @@ def test_keyframes_with_other_intrinsics_are_refused():
     other = dataclasses.replace(kf, intrinsics=Intrinsics(41.0, 40.0, 19.5, 14.5, 40, 30))
     with pytest.raises(ShapeError, match="intrinsics"):
         extract_mesh(WallAndBlob(), [kf, other], voxel=0.04, free_space_tol=0.05)
+
+
+def test_sdf_volume_in_threads_equals_one_thread():
+    from neslam.field import FieldConfig, NeuralField
+    from neslam.slam.mesh import grid_points, sdf_volume
+
+    torch.manual_seed(0)
+    field = NeuralField(FieldConfig(), bounds=torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]))
+    lo, hi = np.array([-1.0, -0.8, -0.6]), np.array([0.9, 1.0, 0.7])
+    one = sdf_volume(field, lo, hi, 0.1, chunk=500)
+    three = sdf_volume(field, lo, hi, 0.1, chunk=500, threads=3)
+    assert one.shape == grid_points(lo, hi, 0.1)[1] and one.size > 3 * 500  # several chunks
+    np.testing.assert_array_equal(one, three)
