@@ -17,6 +17,7 @@ from skimage.measure import marching_cubes
 
 from neslam.errors import ShapeError
 from neslam.geometry import depth_visibility
+from neslam.slam.threads import thread_map
 
 
 def grid_points(lo: np.ndarray, hi: np.ndarray, voxel: float) -> tuple[np.ndarray, tuple]:
@@ -36,14 +37,12 @@ def sdf_volume(field, lo, hi, voxel: float, chunk: int = 65536, device="cpu",
     x = torch.from_numpy(pts).to(device)
     if threads <= 1 or x.shape[0] <= chunk:
         return field.sdf(x, chunk=chunk).reshape(shape).cpu().numpy()
-    from concurrent.futures import ThreadPoolExecutor
 
     def decode(c: torch.Tensor) -> torch.Tensor:  # no_grad is per thread
         with torch.no_grad():
             return field.sdf(c, chunk=chunk)
 
-    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="neslam-mesh") as pool:
-        parts = list(pool.map(decode, torch.split(x, chunk)))
+    parts = thread_map(decode, list(torch.split(x, chunk)), threads)
     return torch.cat(parts).reshape(shape).cpu().numpy()
 
 

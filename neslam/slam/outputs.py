@@ -33,6 +33,7 @@ import numpy as np
 
 from neslam.data.trajectory import write_tum_trajectory
 from neslam.io_utils import atomic_write_bytes, atomic_write_text
+from neslam.slam.threads import thread_count, thread_map
 from neslam.viz import colorize, encode_png
 
 
@@ -230,20 +231,6 @@ def _timed(parts: dict, name: str):
         parts[name] = time.perf_counter() - t
 
 
-def finish_map(fn, items: list, threads: int):
-    """``fn`` over ``items`` in up to ``threads`` Python threads (0 = one per core), results
-    in order. Each torch op keeps the loop's intra-op thread count (one by default): on a
-    busy machine, OpenMP threads per op spin and run many times slower, Python threads do not.
-    """
-    n = min(threads or os.cpu_count() or 1, len(items))
-    if n <= 1:
-        return [fn(x) for x in items]
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=n, thread_name_prefix="neslam-finish") as pool:
-        return list(pool.map(fn, items))
-
-
 def frame_intrinsics(dataset):
     """The intrinsics of the dataset's frames (of the first frame when it has none itself)."""
     intr = getattr(dataset, "intrinsics", None)
@@ -271,7 +258,7 @@ def map_metrics(slam, dataset, mesh) -> dict:
         return frame, T, ev.render(T, frame.intrinsics)
 
     # views render side by side and are scored in order: the same figures as one by one
-    for i, (frame, T, rendered) in zip(views, finish_map(render, views, o.threads)):
+    for i, (frame, T, rendered) in zip(views, thread_map(render, views, o.threads)):
         has_clean = frame.depth_clean is not None
         clean &= has_clean
         ref = frame.depth_clean if has_clean else frame.depth
@@ -323,7 +310,7 @@ def render_frames(slam, dataset) -> dict:
         return frame, img, D, S, g
 
     renders = []
-    for i, (frame, img, D, S, g) in zip(frames, finish_map(render, frames, o.threads)):
+    for i, (frame, img, D, S, g) in zip(frames, thread_map(render, frames, o.threads)):
         out.write_render(i, *(img[k].cpu().numpy() for k in ("color", "depth", "std")),
                          max_depth=r.far)
         out.write_prior(i, D.cpu().numpy(), S.cpu().numpy(), max_depth=r.far)
@@ -416,7 +403,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
                 mesh = extract_mesh(slam.field, st.keyframes, cfg.mesh.voxel, cfg.mesh.cull,
                                     cfg.mesh.depth_tol, cfg.mesh.chunk, cfg.mesh.free_space_tol,
                                     cfg.mesh.min_component, stats,
-                                    threads=cfg.output.threads or os.cpu_count() or 1)
+                                    threads=thread_count(cfg.output.threads))
             except Exception as e:  # noqa: BLE001 - recorded, the rest of the outputs still matter
                 metrics["errors"]["mesh"] = f"{type(e).__name__}: {e}"
         out.write_mesh(mesh)
@@ -472,7 +459,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         except Exception as e:  # noqa: BLE001
             metrics["errors"]["keypoint_net"] = f"{type(e).__name__}: {e}"
     metrics["timing"] = slam.timings(wall)
-    metrics["timing"]["finish_threads"] = cfg.output.threads or os.cpu_count() or 1
+    metrics["timing"]["finish_threads"] = thread_count(cfg.output.threads)
     metrics["timing"]["finish_s"] = time.perf_counter() - t0
     metrics["timing"]["finish_parts_s"] = parts
     begin = getattr(slam, "_t_begin", None)

@@ -76,7 +76,8 @@ class RunState:
     position: dict = field(default_factory=dict)  # frame index -> its place in poses
     # bundle adjustment: {frame index: refined pose} from the mapper, not yet applied
     refined: dict = field(default_factory=dict)
-    # parallel mode: frame index -> the mapping frame whose map it was tracked against
+    # parallel mode: frame index -> the (mapping frame, iterations done) key of the map it
+    # was tracked against
     track_map: dict = field(default_factory=dict)
 
 
@@ -282,9 +283,7 @@ class NeSLAM:
         cpu_start = time.process_time()  # every thread's CPU time: the cores the loop used
         self._frames(dataset, gt)
         self._loop_cpu_s = time.process_time() - cpu_start
-        for key in sorted(self._published):  # parallel: refined poses not yet taken up
-            if self._published[key][1] is not None and key[0] not in self._applied:
-                self.state.refined.update(self._published[key][1])
+        self._take_up_refined(None)  # parallel: the jobs that finished after the last frame
         self._apply_refined()
         wall = time.perf_counter() - t_start
         self._write_trajectory()
@@ -501,15 +500,21 @@ class NeSLAM:
                 self._cond.wait(timeout=1.0)
             if errors:
                 raise errors[0]
-            for k in sorted(self._published):  # in job order: a later job's refinement wins
-                refined = self._published[k][1]
-                if k <= key and refined is not None and k[0] not in self._applied:
-                    self.state.refined.update(refined)
-                    self._applied.add(k[0])
+            self._take_up_refined(key)
             self._track_field = self._published[key][0]
             for k in [k for k in self._published if k < key]:
                 del self._published[k]
         self._tracked_map = key
+
+    def _take_up_refined(self, upto: tuple[int, int] | None) -> None:
+        """Parallel mode: queue for :meth:`_apply_refined` the refined poses of the finished
+        jobs published up to key ``upto`` (None: all) not yet taken up, in job order, so a
+        later job's refinement wins."""
+        for k in sorted(self._published):
+            refined = self._published[k][1]
+            if (upto is None or k <= upto) and refined is not None and k[0] not in self._applied:
+                self.state.refined.update(refined)
+                self._applied.add(k[0])
 
     def _worker(self, jobs: queue.Queue, errors: list) -> None:
         while True:
