@@ -131,14 +131,15 @@ def evaluate(data: Path, run_dir: Path, metrics: dict, seed: int, resolution: st
 
 def summarise(per_seed: list[dict]) -> dict:
     """Mean, sample std and the values of each figure over the seeds."""
+    from benchmarks.common import mean_std
+
     out: dict = {}
     for key in {k for r in per_seed for k in r}:
         vals = [r[key] for r in per_seed if isinstance(r.get(key), (int, float))
                 and np.isfinite(r[key])]
         if vals:
-            out[key] = {"mean": float(np.mean(vals)),
-                        "std": float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0,
-                        "values": vals}
+            mean, std = mean_std(vals)
+            out[key] = {"mean": mean, "std": std, "values": vals}
     return out
 
 

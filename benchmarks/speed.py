@@ -104,15 +104,10 @@ def figures(m: dict, odo: float) -> dict:
     }
 
 
-def mean_std(values: list[float]) -> tuple[float, float]:
-    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
-    if not len(v):
-        return float("nan"), float("nan")
-    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
-
-
 def summarise(rows: list[dict]) -> dict:
     """Means and spreads over seeds of the figures and stages of one (dataset, mode)."""
+    from benchmarks.common import mean_std
+
     out = {k: mean_std([r[k] for r in rows]) for k, _, _ in FIGURES}
     names = sorted({s for r in rows for s in r["stages_s_per_frame"]})
     out["stages_s_per_frame"] = {s: mean_std([r["stages_s_per_frame"].get(s, 0.0)
