@@ -11,7 +11,10 @@ which is the identity near the surface; occupancy heads return raw logits.
 
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from neslam.field.config import FieldConfig
@@ -30,11 +33,23 @@ class SkipMLP(nn.Module):
 
     def forward(self, inp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(N, in_dim)`` -> head output ``(N, out_dim)`` and last hidden ``(N, hidden)``."""
-        h = inp
-        for i, layer in enumerate(self.layers):
+        first = self.layers[0]
+        if self.skip < 0:
+            h = torch.relu(first(inp))
+        else:
+            # the skip layer's input columns multiply in the first layer's matmul: the same
+            # sums as concatenating [h, inp] there, without the (N, hidden + in_dim) copy
+            w_skip = self.layers[self.skip].weight
+            hidden = w_skip.shape[0]
+            pre = F.linear(inp, torch.cat([first.weight, w_skip[:, -inp.shape[-1]:]]))
+            h = torch.relu(pre[:, :hidden] + first.bias)
+            from_inp = pre[:, hidden:]
+        for i in range(1, len(self.layers)):
+            layer = self.layers[i]
             if i == self.skip:
-                h = torch.cat([h, inp], dim=-1)
-            h = torch.relu(layer(h))
+                h = torch.relu(F.linear(h, layer.weight[:, :hidden], layer.bias) + from_inp)
+            else:
+                h = torch.relu(layer(h))
         return self.head(h), h
 
 
@@ -53,7 +68,8 @@ class GeometryDecoder(nn.Module):
 
     def forward(self, x: torch.Tensor, *features: torch.Tensor):
         """Points ``(N, 3)`` and features ``(N, C)`` each -> ``(N,)`` value, ``(N, hidden)`` z."""
-        raw, z = self.mlp(torch.cat([self.pe(x), *features], dim=-1))
+        proj = (2.0 * math.pi) * (x @ self.pe.B)  # the Fourier features, in the one cat
+        raw, z = self.mlp(torch.cat([torch.sin(proj), torch.cos(proj), *features], dim=-1))
         raw = raw.squeeze(-1)
         if self.sdf:
             t = self.truncation
@@ -73,7 +89,8 @@ class ColorDecoder(nn.Module):
         self.mlp = SkipMLP(in_dim, cfg.hidden, cfg.color_layers, cfg.skip, 3)
 
     def forward(self, x, z0, z1, z2, feat) -> torch.Tensor:
-        raw, _ = self.mlp(torch.cat([self.pe(x), z0, z1, z2, feat], dim=-1))
+        proj = (2.0 * math.pi) * (x @ self.pe.B)
+        raw, _ = self.mlp(torch.cat([torch.sin(proj), torch.cos(proj), z0, z1, z2, feat], -1))
         return torch.sigmoid(raw)
 
 

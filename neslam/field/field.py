@@ -6,6 +6,7 @@ the grids, the colour decoder and ``beta`` are optimised online.
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import torch
@@ -166,6 +167,20 @@ class NeuralField(nn.Module):
             grid.feat.requires_grad_(id(grid.feat) in train)
         for p in self.color_decoder.parameters():
             p.requires_grad_(color_decoder)
+
+    @contextlib.contextmanager
+    def frozen(self):
+        """Inside the block no parameter requires grad, so a backward pass to the query
+        points (tracking's pose) computes no map gradient; the flags are restored after."""
+        params = list(self.parameters())
+        before = [p.requires_grad for p in params]
+        for p in params:
+            p.requires_grad_(False)
+        try:
+            yield self
+        finally:
+            for p, flag in zip(params, before):
+                p.requires_grad_(flag)
 
     def color_decoder_parameters(self) -> list[nn.Parameter]:
         return list(self.color_decoder.parameters())

@@ -86,7 +86,7 @@ def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
 
     Written as a weighted sum of the 8 cell corners: on the CPU the backward of
     ``grid_sample`` scatters point by point and took ~60 % of a mapping step. The sum is
-    ``F.embedding_bag`` with per-corner weights (one fused kernel each way); under
+    ``F.embedding_bag`` with per-corner weights (:class:`_CellCornerSum`); under
     :func:`twice_differentiable` it is an explicit gather and product instead, slower but
     differentiable to any order.
     """
@@ -104,16 +104,49 @@ def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
     f = u - i0
     i0 = i0.long()
     base = (i0[:, 2] * dy + i0[:, 1]) * dx + i0[:, 0]
-    offs = torch.tensor([(z * dy + y) * dx + x for x, y, z in _CORNERS], device=u.device)
-    idx = base[:, None] + offs  # (N, 8)
+    offs = [(z * dy + y) * dx + x for x, y, z in _CORNERS]
+    idx = base[:, None] + torch.tensor(offs, device=u.device)  # (N, 8)
     w = corner_weights(f).to(table.dtype)
     if getattr(_STATE, "second_order", False):
         vals = table.index_select(0, idx.reshape(-1)).view(-1, 8, C)
         # a product and sum: a batched (1 x 8) @ (8 x C) matmul is ~5x slower here
         return (vals * w[..., None]).sum(1)
-    # embedding_bag's own backward: with 32 channels, sorting the 8 N indices costs less than
-    # the (8 N, C) products the scatter-add of weighted_row_sum would materialise
-    return F.embedding_bag(idx, table, mode="sum", per_sample_weights=w)
+    return _CellCornerSum.apply(table, base, tuple(offs), idx, w)
+
+
+class _CellCornerSum(torch.autograd.Function):
+    """``out[n] = sum_c w[n, c] table[base[n] + offs[c]]``: the 8 corners of each point's
+    cell, at fixed row offsets from its first corner.
+
+    Forward: ``F.embedding_bag``. Backward of the table: one unsorted ``index_add_`` of ``N``
+    rows per corner into the table shifted by that corner's offset; embedding_bag's own
+    backward sorts all ``8 N`` indices first and was ~2x slower. First order only.
+    """
+
+    @staticmethod
+    def forward(ctx, table, base, offs, idx, w):
+        ctx.save_for_backward(table, base, w)
+        ctx.offs = offs
+        return F.embedding_bag(idx, table, per_sample_weights=w, mode="sum")
+
+    @staticmethod
+    def backward(ctx, grad):
+        table, base, w = ctx.saved_tensors
+        R = table.shape[0]
+        g_table = g_w = None
+        if ctx.needs_input_grad[0]:
+            g_table = torch.zeros_like(table)
+            for c, off in enumerate(ctx.offs):  # base + off < R: the cell lies in the grid
+                g_table.narrow(0, off, R - off).index_add_(0, base, grad * w[:, c:c + 1])
+        if ctx.needs_input_grad[4]:
+            # embedding_bag's own fused kernel for the weights (no sort in it)
+            n, k = w.shape
+            rows = (base[:, None] + base.new_tensor(ctx.offs)).reshape(-1)
+            bags = torch.arange(n, device=base.device)
+            g_w = torch.ops.aten._embedding_bag_per_sample_weights_backward(
+                grad.contiguous(), table, rows, bags * k, bags.repeat_interleave(k), 0, -1)
+            g_w = g_w.view(n, k)
+        return g_table, None, None, None, g_w
 
 
 class _WeightedRowSum(torch.autograd.Function):

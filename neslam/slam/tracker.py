@@ -21,6 +21,7 @@ counted by the caller), so a trajectory never holds a NaN pose.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass
@@ -242,7 +243,8 @@ class Tracker:
         t0 = time.perf_counter()
         gn = target.keypoints is not None and c.keypoint_solver == "gauss_newton"
         run = self._gauss_newton if gn else self._adam
-        pose, first, last, reason, n_done = run(field, target, guess, select)
+        with field.frozen() if hasattr(field, "frozen") else contextlib.nullcontext():
+            pose, first, last, reason, n_done = run(field, target, guess, select)
         if reason == "ok" and math.isfinite(first) and last > c.max_loss_ratio * first:
             reason = "diverged"
         if reason == "ok" and (is_jump(guess, pose, c.max_translation, c.max_rotation_deg)

@@ -148,3 +148,16 @@ def test_query_in_blocks_without_gradients_equals_one_block():
     torch.testing.assert_close(q.detach(), a["sdf"], rtol=1e-5, atol=1e-6)
     with pytest.raises(ConfigError, match="query_chunk"):
         FieldConfig(query_chunk=0)
+
+
+def test_frozen_blocks_map_gradients_and_restores_flags():
+    field = NeuralField(FieldConfig(), BOUNDS)
+    x = (torch.rand(64, 3) * 0.5).requires_grad_(True)
+    before = {n: p.requires_grad for n, p in field.named_parameters()}
+    with field.frozen():
+        assert not any(p.requires_grad for p in field.parameters())
+        q = field.query(x, "color")
+        (g,) = torch.autograd.grad(q["sdf"].sum() + q["color"].sum(), [x])
+    assert torch.isfinite(g).all() and g.abs().sum() > 0  # the points still get gradients
+    assert {n: p.requires_grad for n, p in field.named_parameters()} == before
+    assert any(before.values())
