@@ -43,7 +43,10 @@ def add_module_commands(sub, table: dict[str, tuple[str, str]], main_key: str) -
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from neslam import __version__
+
     parser = argparse.ArgumentParser(prog="neslam", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"neslam {__version__}")
     add_module_commands(parser.add_subparsers(dest="command", required=True), SUBCOMMANDS,
                         "_main")
     return parser

@@ -1,16 +1,14 @@
-"""``neslam bench --config configs/bench.yaml --out DIR [--workers N] [--scheduler ADDR]``."""
+"""``neslam bench [--config BENCH.yaml] --out DIR [--workers N] [--scheduler ADDR]``."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from neslam.bench.config import REPO_ROOT
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default=str(REPO_ROOT / "configs" / "bench.yaml"),
-                   help="benchmark YAML (default: configs/bench.yaml)")
+    p.add_argument("--config", default=None,
+                   help="benchmark YAML (default: the shipped neslam/configs/bench.yaml)")
     p.add_argument("--out", default="runs/bench", help="output folder")
     p.add_argument("--datasets", nargs="*", help="only these dataset names")
     p.add_argument("--methods", nargs="*", help="only these method names")
@@ -31,8 +29,9 @@ def main(args) -> int:
     from neslam.bench.report import markdown_table, write_report
     from neslam.bench.suite import run_suite
     from neslam.errors import ConfigError
+    from neslam.resources import config_path
 
-    cfg = load_bench_config(args.config)
+    cfg = load_bench_config(args.config or config_path("bench.yaml"))
     if args.repeats is not None:
         if args.repeats < 1:
             raise ConfigError("--repeats", f"must be >= 1, got {args.repeats}")

@@ -8,8 +8,6 @@ so a failed write never leaves a half-written image behind.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
@@ -17,6 +15,7 @@ import numpy as np
 
 from neslam.errors import DataError
 from neslam.geometry.camera import Intrinsics
+from neslam.io_utils import atomic_write_bytes
 
 __all__ = [
     "read_color",
@@ -86,16 +85,7 @@ def _atomic_imwrite(path: str | Path, img: np.ndarray) -> None:
     ok, buf = cv2.imencode(ext, img)
     if not ok:
         raise DataError(f"cannot encode image as '{ext}'", path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.stem, suffix=ext + ".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, buf.tobytes())  # mode 0644, like every result file
 
 
 def write_color(path: str | Path, img: np.ndarray) -> None:

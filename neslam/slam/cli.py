@@ -7,12 +7,11 @@ import json
 import time
 from pathlib import Path
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "slam"
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("data", help="dataset folder (TUM, Replica/NICE-SLAM or ScanNet layout)")
-    p.add_argument("--config", help="YAML config; default: configs/slam/<dataset kind>.yaml")
+    p.add_argument("--config", help="YAML config; default: the shipped preset of the dataset kind "
+                   "(neslam/configs/slam/<kind>.yaml)")
     p.add_argument("--out", help="run folder (default: runs/slam/<data name>-<time>)")
     p.add_argument("--device", help="cpu or cuda (overrides the config)")
     p.add_argument("--seed", type=int, help="seed (overrides the config)")
@@ -44,9 +43,11 @@ def parse_resolution(text: str | None):
     return w, h
 
 
-def default_config_path(kind: str) -> Path | None:
-    path = CONFIG_DIR / f"{kind}.yaml"
-    return path if path.is_file() else None
+def default_config_path(kind: str) -> Path:
+    """The shipped preset of a dataset kind (package data: an error if it is missing)."""
+    from neslam.resources import config_path
+
+    return config_path("slam", f"{kind}.yaml")
 
 
 def main(args: argparse.Namespace) -> int:

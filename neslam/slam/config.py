@@ -353,9 +353,10 @@ class SLAMConfig:
 
     @classmethod
     def from_yaml_preset(cls, name: str, overrides: list[str] | None = None) -> SLAMConfig:
-        """``configs/slam/<name>.yaml`` of the repository (defaults if it is not there)."""
-        path = Path(__file__).resolve().parents[2] / "configs" / "slam" / f"{name}.yaml"
-        return load_config(path if path.is_file() else None, overrides)
+        """The shipped preset ``neslam/configs/slam/<name>.yaml``."""
+        from neslam.resources import config_path
+
+        return load_config(config_path("slam", f"{name}.yaml"), overrides)
 
     @classmethod
     def from_dict(cls, d: dict) -> SLAMConfig:
