@@ -4,8 +4,9 @@ Sequential mode: each frame is tracked, then mapped if it is a mapping frame. Pa
 the caller's thread tracks while a mapper thread optimises the map on queued mapping frames,
 on a fixed schedule, so that ``--parallel --seed S`` gives the same result twice: with ``k``
 the latest mapping frame before frame ``k + q``, that frame tracks against the map after
-``(q - 1) / mapping.every`` of job ``k``'s iterations (the previous job's last map for
-``q = 1``), waiting for it if the mapper is not there yet; the refined keyframe poses of the
+``(q - 1) / mapping.every`` of job ``k``'s iterations once that is past the job's fine stage
+(:func:`consistent_from`), and against the previous job's last map before that, waiting for
+the map if the mapper is not there yet; the refined keyframe poses of the
 jobs finished by then are taken up at the same point. The mapper owns the live field and
 publishes frozen copies between iterations, and each job carries the keyframe list as it was
 when it was queued, so neither thread reads what the other changes. Both modes are
@@ -42,10 +43,19 @@ from neslam.slam.tracker import Tracker, TrackTarget, constant_velocity, orthono
 log = logging.getLogger("neslam.slam")
 
 
-def publish_points(iters: int, every: int) -> list[int]:
+def consistent_from(iters: int, fine_ratio: float) -> int:
+    """Iterations of a mapping job after which its map is fit to track against: the end of
+    its fine stage. Before it the mid stage has moved the mid grid under a fine residual
+    fitted to the old one, and the fine SDF (mid + residual) counts the change twice."""
+    return max(int(iters * fine_ratio), 1)
+
+
+def publish_points(iters: int, every: int, fine_ratio: float = 0.0) -> list[int]:
     """Iteration counts after which a parallel mapping job of ``iters`` iterations publishes
     its map for the ``every - 1`` frames tracked while it runs (see ``NeSLAM._map_key``)."""
-    return sorted({q * iters // every for q in range(1, every)} - {0, iters})
+    start = consistent_from(iters, fine_ratio)
+    return sorted({q * iters // every for q in range(1, every)} - {iters}
+                  - set(range(start)))
 
 
 def dataset_kind(dataset: RGBDDataset) -> str:
@@ -178,7 +188,7 @@ class NeSLAM:
         iters = m.first_iters if first else m.iters
         on_iter = None
         if self.cfg.mode == "parallel" and not first:
-            stops = set(publish_points(iters, m.every))
+            stops = set(publish_points(iters, m.every, m.fine_ratio))
 
             def on_iter(done: int) -> None:  # in the mapper thread, between iterations
                 if done in stops:
@@ -469,11 +479,12 @@ class NeSLAM:
         """Parallel mode: the map frame ``i`` tracks against, as (mapping frame, iterations).
 
         With ``k`` the latest mapping frame before ``i`` and ``q = i - k``: the map after
-        ``floor((q - 1) * iters / every)`` of job ``k``'s iterations, i.e. the previous job's
-        last map for ``q = 1`` and job ``k``'s last one from ``q = every + 1`` on (the first
-        job, run before any tracking, always its last). Each frame thus tracks against the map
-        one frame's share of mapping iterations behind what the sequential mode would use,
-        while that job runs beside it.
+        ``floor((q - 1) * iters / every)`` of job ``k``'s iterations if that is at least
+        :func:`consistent_from` (the end of the job's fine stage), else the previous job's
+        last map; job ``k``'s last one from ``q = every + 1`` on (the first job, run before
+        any tracking, always its last). Each frame thus tracks against a map that lags what
+        the sequential mode would use by one frame's share of mapping iterations, or by the
+        rest of a job still in its mid / fine stages, while that job runs beside it.
         """
         jobs = [k for k in self._map_jobs if k < i]
         if not jobs:
@@ -483,7 +494,7 @@ class NeSLAM:
         if len(jobs) == 1:  # the first job: mapped before frame 1 was tracked
             return (k, m.first_iters)
         done = (i - k - 1) * m.iters // m.every
-        if done <= 0:
+        if done < consistent_from(m.iters, m.fine_ratio):
             prev = jobs[-2]
             return (prev, m.first_iters if len(jobs) == 2 else m.iters)
         return (k, min(done, m.iters))

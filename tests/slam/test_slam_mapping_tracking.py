@@ -96,6 +96,45 @@ def test_tracking_recovers_small_perturbation(fitted):
     assert t_med < 0.8 and r_med < 0.65, ratios
 
 
+def test_tracking_leaves_the_map_untouched_and_matches_a_map_with_gradients(fitted):
+    cfg, kf = copy.deepcopy(fitted["cfg"]), fitted["kf"]
+    cfg.tracking.iters, cfg.tracking.n_pixels = 4, 128
+    field = copy.deepcopy(fitted["field"])
+    for p in field.grid_parameters("color") + field.color_decoder_parameters():
+        p.requires_grad_(True)  # as the mapper leaves them
+    flags = [p.requires_grad for p in field.parameters()]
+    target = TrackTarget(kf.color, kf.depth, kf.std, kf.intrinsics.matrix_tensor())
+    start = perturb_pose(kf.pose, [0.01, 0.0, -0.01, 0.0, 0.01, 0.0])
+    valid = torch.nonzero(kf.depth > 0)
+
+    def run(f):
+        gen = torch.Generator().manual_seed(0)
+        return Tracker(cfg, lr=1e-3, seed=0).track(
+            f, target, start, lambda n: valid[torch.randint(len(valid), (n,), generator=gen)]
+            [:, [1, 0]].float())
+
+    res = run(field)
+    assert [p.requires_grad for p in field.parameters()] == flags
+    assert all(p.grad is None for p in field.parameters())  # no map gradient computed
+    # the pose gradient is the same as through a map whose parameters require grad
+    ref = run(_Unfrozen(copy.deepcopy(field)))
+    assert not torch.equal(ref.pose, start)
+    torch.testing.assert_close(res.pose, ref.pose, rtol=0, atol=1e-5)
+
+
+class _Unfrozen(torch.nn.Module):
+    """A field without ``frozen``: the tracker queries it with its parameters as they are."""
+
+    def __init__(self, field):
+        super().__init__()
+        self.inner = field
+
+    def __getattr__(self, name):
+        if name in ("inner", "frozen"):
+            return super().__getattr__(name)
+        return getattr(self.inner, name)
+
+
 @pytest.mark.parametrize("color_weight", [0.0, 0.15])
 def test_color_weight_zero_tracks_on_depth_alone(fitted, color_weight):
     """The TUM preset turns the colour term off: the frame's colours must then have no

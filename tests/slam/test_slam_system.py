@@ -133,6 +133,25 @@ def test_parallel_mode_is_deterministic_on_its_fixed_schedule(tiny_room, fast_cf
     np.testing.assert_array_equal(runs["a"], runs["b"])
 
 
+def test_parallel_schedule_tracks_only_maps_past_the_fine_stage():
+    from neslam.slam.config import load_config
+    from neslam.slam.system import consistent_from, publish_points
+
+    cfg = load_config(None, ["mode=parallel", "mapping.every=5", "mapping.iters=15",
+                             "mapping.first_iters=60", "mapping.fine_ratio=0.6"])
+    # 15 iterations: mid stage 0-5, fine 6-8, colour 9-14; fit to track from 9 on
+    assert consistent_from(15, 0.6) == 9
+    assert publish_points(15, 5, 0.6) == [9, 12]
+    assert publish_points(15, 5) == [3, 6, 9, 12]  # no stage floor: every frame's share
+    slam = NeSLAM(cfg)
+    slam._map_jobs = [0, 5, 10]
+    keys = {i: slam._map_key(i) for i in range(1, 16)}
+    assert [keys[i] for i in range(1, 6)] == [(0, 60)] * 5  # the first job, run up front
+    # frames 6-8 would see job 5 inside its mid / fine stages: job 0's last map instead
+    assert [keys[i] for i in range(6, 12)] == [(0, 60)] * 3 + [(5, 9), (5, 12), (5, 15)]
+    assert [keys[i] for i in range(12, 16)] == [(5, 15)] * 2 + [(10, 9), (10, 12)]
+
+
 def test_empty_depth_frame_is_skipped_and_logged(tiny_room, fast_cfg, tmp_path):
     ds = Edited(open_dataset(tiny_room, max_frames=5), blank={2})
     m = NeSLAM(fast_cfg("output.n_renders=0", "output.mesh=false")).run(ds, tmp_path / "r")
