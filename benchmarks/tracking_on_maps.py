@@ -60,8 +60,8 @@ class SnapshotSLAM(NeSLAM):
         super().__init__(*a, **kw)
         self.snapshots: list[tuple[int, object]] = []
 
-    def _map(self, kf, first):
-        super()._map(kf, first)
+    def _map(self, kf, first, kfs=None):
+        super()._map(kf, first, kfs)
         self.snapshots.append((kf.index, copy.deepcopy(self.field)))
 
 
@@ -155,7 +155,8 @@ def main(argv=None) -> int:
                            max_frames=n)
     path = args.config or default_config_path(dataset_kind(dataset))
     base = args.overrides + ["output.mesh=false", "output.n_renders=0"]
-    map_cfg = load_config(path, base + ["mapping_only=true"])
+    # sequential: a snapshot after each mapping call, in frame order
+    map_cfg = load_config(path, base + ["mapping_only=true", "mode=sequential"])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

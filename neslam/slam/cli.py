@@ -24,9 +24,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resolution", help="WIDTHxHEIGHT to resize frames to, e.g. 320x240")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--sequential", dest="mode", action="store_const", const="sequential",
-                      help="track then map each frame in one thread (deterministic)")
+                      help="track then map each frame in one thread")
     mode.add_argument("--parallel", dest="mode", action="store_const", const="parallel",
-                      help="tracking and mapping in two threads")
+                      help="tracking and mapping in two threads on a fixed schedule (the default; "
+                           "deterministic too)")
 
 
 def parse_resolution(text: str | None):

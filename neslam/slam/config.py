@@ -321,7 +321,7 @@ class SLAMConfig:
     dataset: str = "auto"  # selects the tracking lr and window presets
     seed: int = 0
     device: str = "cpu"
-    mode: str = "sequential"  # or "parallel": tracking and mapping threads
+    mode: str = "parallel"  # tracking and mapping threads; "sequential": one thread
     mapping_only: bool = False  # use ground-truth poses, map only
     # torch intra-op threads, 0 = torch default. 1 by default: on a busy 2-core machine two
     # OpenMP threads per op ran 10-30x slower than one (measured), and the parallel mode

@@ -45,7 +45,7 @@ class Edited(RGBDDataset):
 def seq_run(tiny_room, fast_cfg, tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "seq"
     ds = open_dataset(tiny_room, max_frames=6)
-    metrics = NeSLAM(fast_cfg()).run(ds, out)
+    metrics = NeSLAM(fast_cfg("mode=sequential")).run(ds, out)
     return out, metrics, ds
 
 

@@ -6,7 +6,7 @@
 dataset: auto
 seed: 0
 device: cpu
-mode: sequential
+mode: parallel
 mapping_only: false
 threads: 1
 field: {}
