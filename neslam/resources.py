@@ -9,10 +9,11 @@ from pathlib import Path
 from neslam.errors import DataError
 
 
-def config_path(*parts: str, must_exist: bool = True) -> Path:
-    """``neslam/configs/<parts>``, e.g. ``config_path("slam", "tum.yaml")``."""
+def config_path(*parts: str) -> Path:
+    """``neslam/configs/<parts>``, e.g. ``config_path("slam", "tum.yaml")``; an error if the
+    installed package lacks it."""
     path = Path(str(files("neslam").joinpath("configs", *parts)))
-    if must_exist and not path.is_file():
+    if not path.is_file():
         raise DataError("shipped config missing from the installed package (reinstall neslam)",
                         path)
     return path

@@ -11,8 +11,6 @@ which is the identity near the surface; occupancy heads return raw logits.
 
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -68,8 +66,7 @@ class GeometryDecoder(nn.Module):
 
     def forward(self, x: torch.Tensor, *features: torch.Tensor):
         """Points ``(N, 3)`` and features ``(N, C)`` each -> ``(N,)`` value, ``(N, hidden)`` z."""
-        proj = (2.0 * math.pi) * (x @ self.pe.B)  # the Fourier features, in the one cat
-        raw, z = self.mlp(torch.cat([torch.sin(proj), torch.cos(proj), *features], dim=-1))
+        raw, z = self.mlp(torch.cat([*self.pe.parts(x), *features], dim=-1))
         raw = raw.squeeze(-1)
         if self.sdf:
             t = self.truncation
@@ -89,8 +86,7 @@ class ColorDecoder(nn.Module):
         self.mlp = SkipMLP(in_dim, cfg.hidden, cfg.color_layers, cfg.skip, 3)
 
     def forward(self, x, z0, z1, z2, feat) -> torch.Tensor:
-        proj = (2.0 * math.pi) * (x @ self.pe.B)
-        raw, _ = self.mlp(torch.cat([torch.sin(proj), torch.cos(proj), z0, z1, z2, feat], -1))
+        raw, _ = self.mlp(torch.cat([*self.pe.parts(x), z0, z1, z2, feat], dim=-1))
         return torch.sigmoid(raw)
 
 

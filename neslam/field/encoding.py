@@ -18,10 +18,16 @@ def gaussian_fourier_matrix(n_features: int, scale: float, seed: int) -> torch.T
     return torch.randn(3, n_features, generator=g) * scale
 
 
+def fourier_parts(x: torch.Tensor, B: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points ``(N, 3)`` and frequencies ``(3, F)`` to ``sin``, ``cos`` ``(N, F)`` each (a
+    decoder concatenates them with its features in one copy)."""
+    proj = (2.0 * math.pi) * (x @ B)
+    return torch.sin(proj), torch.cos(proj)
+
+
 def fourier_encode(x: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
     """Points ``(N, 3)`` and frequencies ``(3, F)`` to features ``(N, 2F)`` = [sin, cos]."""
-    proj = (2.0 * math.pi) * (x @ B)
-    return torch.cat([torch.sin(proj), torch.cos(proj)], dim=-1)
+    return torch.cat(fourier_parts(x, B), dim=-1)
 
 
 class GaussianFourierFeatures(nn.Module):
@@ -37,3 +43,7 @@ class GaussianFourierFeatures(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return fourier_encode(x, self.B)
+
+    def parts(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:func:`fourier_parts` of ``x`` ``(N, 3)``."""
+        return fourier_parts(x, self.B)

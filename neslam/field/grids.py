@@ -111,12 +111,12 @@ def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
         vals = table.index_select(0, idx.reshape(-1)).view(-1, 8, C)
         # a product and sum: a batched (1 x 8) @ (8 x C) matmul is ~5x slower here
         return (vals * w[..., None]).sum(1)
-    return _CellCornerSum.apply(table, base, tuple(offs), idx, w)
+    return _CellCornerSum.apply(table, idx, tuple(offs), w)
 
 
 class _CellCornerSum(torch.autograd.Function):
-    """``out[n] = sum_c w[n, c] table[base[n] + offs[c]]``: the 8 corners of each point's
-    cell, at fixed row offsets from its first corner.
+    """``out[n] = sum_c w[n, c] table[idx[n, c]]`` for the 8 corners ``idx[n, c] = idx[n, 0] +
+    offs[c]`` of each point's cell (``offs[0] = 0``: the first corner).
 
     Forward: ``F.embedding_bag``. Backward of the table: one unsorted ``index_add_`` of ``N``
     rows per corner into the table shifted by that corner's offset; embedding_bag's own
@@ -124,29 +124,30 @@ class _CellCornerSum(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, table, base, offs, idx, w):
-        ctx.save_for_backward(table, base, w)
+    def forward(ctx, table, idx, offs, w):
+        ctx.save_for_backward(table, idx, w)
         ctx.offs = offs
         return F.embedding_bag(idx, table, per_sample_weights=w, mode="sum")
 
     @staticmethod
     def backward(ctx, grad):
-        table, base, w = ctx.saved_tensors
+        table, idx, w = ctx.saved_tensors
         R = table.shape[0]
         g_table = g_w = None
         if ctx.needs_input_grad[0]:
             g_table = torch.zeros_like(table)
+            base = idx[:, 0].contiguous()
             for c, off in enumerate(ctx.offs):  # base + off < R: the cell lies in the grid
                 g_table.narrow(0, off, R - off).index_add_(0, base, grad * w[:, c:c + 1])
-        if ctx.needs_input_grad[4]:
+        if ctx.needs_input_grad[3]:
             # embedding_bag's own fused kernel for the weights (no sort in it)
             n, k = w.shape
-            rows = (base[:, None] + base.new_tensor(ctx.offs)).reshape(-1)
-            bags = torch.arange(n, device=base.device)
+            bags = torch.arange(n, device=idx.device)
             g_w = torch.ops.aten._embedding_bag_per_sample_weights_backward(
-                grad.contiguous(), table, rows, bags * k, bags.repeat_interleave(k), 0, -1)
+                grad.contiguous(), table, idx.reshape(-1), bags * k, bags.repeat_interleave(k),
+                0, -1)
             g_w = g_w.view(n, k)
-        return g_table, None, None, None, g_w
+        return g_table, None, None, g_w
 
 
 class _WeightedRowSum(torch.autograd.Function):
