@@ -125,7 +125,7 @@ def slam_comparison(data: str, frames: int | None, overrides: list[str], out_dir
     res = {}
     for name, prior in (("raw_depth", None), ("depth_net", LearnedDepthPrior(net))):
         t = time.perf_counter()
-        m = NeSLAM(cfg, depth_prior=prior).run(dataset, out_dir / name)
+        m = NeSLAM(cfg, depth_prior=prior).run(dataset, out_dir / name, overwrite=True)
         res[name] = {"wall_s": time.perf_counter() - t, **{k: m.get(k) for k in (
             "image", "trajectory", "reconstruction", "errors")}}
     return res

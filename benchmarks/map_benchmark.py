@@ -52,7 +52,7 @@ def run_neslam(data: Path, out: Path, seed: int, mapping_only: bool, sets: list[
     ds = open_dataset(data, resolution=parse_resolution(resolution))
     over = [f"seed={seed}"] + (["mapping_only=true"] if mapping_only else []) + list(sets)
     cfg = load_config(default_config_path(dataset_kind(ds)), over)
-    return NeSLAM(cfg).run(ds, out)
+    return NeSLAM(cfg).run(ds, out, overwrite=True)
 
 
 def mesh_figures(mesh, ds, views: list[int], step: int, poses: np.ndarray, seed: int) -> dict:

@@ -105,7 +105,7 @@ def run_one(name: str, data: Path, kind: str, mapping_only: bool, args) -> dict:
         overrides.append("mapping_only=true")
     cfg = load_config(default_config_path("synthetic" if kind == "synth" else "tum"), overrides)
     t0 = time.perf_counter()
-    metrics = NeSLAM(cfg).run(ds, args.out / name)
+    metrics = NeSLAM(cfg).run(ds, args.out / name, overwrite=True)
     metrics["bench_wall_s"] = time.perf_counter() - t0
     metrics["targets"] = check_targets(kind, metrics, mapping_only)
     return metrics

@@ -64,7 +64,7 @@ def run_once(data: Path, out: Path, mode: str, seed: int, resolution: str,
     """One `neslam run` process; its metrics.json with the outside wall time added."""
     if reuse and (out / "metrics.json").is_file():
         return json.loads((out / "metrics.json").read_text())
-    cmd = [sys.executable, "-m", "neslam.cli", "run", str(data), "--out", str(out),
+    cmd = [sys.executable, "-m", "neslam.cli", "run", str(data), "--out", str(out), "--overwrite",
            "--seed", str(seed), f"--{mode}", "--resolution", resolution, "--device", device]
     if max_frames:
         cmd += ["--max-frames", str(max_frames)]

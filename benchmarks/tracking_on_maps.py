@@ -161,7 +161,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     system = SnapshotSLAM(map_cfg)
-    system.run(dataset, out / "map")
+    system.run(dataset, out / "map", overwrite=True)
     map_s = time.perf_counter() - t0
     frames = [dataset[i] for i in range(len(dataset))]
     gt = dataset.gt_poses()

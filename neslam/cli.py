@@ -20,6 +20,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "baseline": ("neslam.baselines.cli", "run a classical baseline (orb, odometry, colmap, tsdf)"),
     "bench": ("neslam.bench.cli", "run methods x datasets and write results tables"),
     "run": ("neslam.slam.cli", "run neural SLAM on an RGB-D sequence"),
+    "render": ("neslam.slam.render_cli", "render colour, depth and uncertainty from a run's map"),
+    "mesh": ("neslam.slam.mesh_cli", "extract a run's mesh again (any voxel size)"),
     "train": ("neslam.train_cli", "train a network shipped with neslam"),
 }
 
@@ -59,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     except NeslamError as e:
         print(f"neslam {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"neslam {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

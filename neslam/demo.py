@@ -75,7 +75,7 @@ def main(args: argparse.Namespace) -> int:
         from neslam.slam import NeSLAM, SLAMConfig
 
         cfg = SLAMConfig.from_yaml_preset("synthetic", [f"seed={args.seed}"])
-        metrics = NeSLAM(cfg, device=args.device).run(dataset, run_dir)
+        metrics = NeSLAM(cfg, device=args.device).run(dataset, run_dir, overwrite=True)
     else:
         metrics = _run_odometry(dataset, run_dir)
 

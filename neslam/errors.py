@@ -40,3 +40,19 @@ class ShapeError(NeslamError, ValueError):
 
 class TrackingLost(NeslamError, RuntimeError):
     """Tracking of a frame failed (non-finite or diverging loss)."""
+
+
+class OutputError(NeslamError, OSError):
+    """An output path cannot be made or written, or a run folder may not be used."""
+
+    def __init__(self, message: str, path: object = None):
+        super().__init__(f"{path}: {message}" if path is not None else message)
+        self.path = path
+
+
+class RunInterrupted(NeslamError):
+    """A run stopped on Ctrl-C or SIGTERM after saving what it had (see ``neslam run``)."""
+
+    def __init__(self, message: str, signal_name: str = "SIGINT"):
+        super().__init__(message)
+        self.signal_name = signal_name

@@ -135,7 +135,7 @@ def run_neslam(dataset, spec, ctx: Context) -> MethodOutput:
     except ConfigError as e:
         # an ablation flag the system does not have (yet) is a missing part, not a typo here
         raise NotAvailable(str(e)) from None
-    summary = NeSLAM(cfg, device=ctx.device).run(dataset, ctx.out_dir) or {}
+    summary = NeSLAM(cfg, device=ctx.device).run(dataset, ctx.out_dir, overwrite=True) or {}
     from neslam.data.trajectory import read_tum_trajectory
 
     traj = ctx.out_dir / "trajectory.txt"

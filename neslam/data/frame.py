@@ -131,6 +131,11 @@ class RGBDDataset:
     def _load(self, item, index: int) -> RGBDFrame:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def file_checks(self):
+        """:class:`~neslam.data.preflight.FileCheck` s of the selected frames' images, for
+        the pre-flight check (none here: a dataset without files is not checked)."""
+        return ()
+
     def timestamps(self) -> np.ndarray:
         """Timestamps ``(N,)`` of the frames, without loading images."""
         raise NotImplementedError

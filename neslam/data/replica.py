@@ -114,6 +114,15 @@ class ReplicaDataset(RGBDDataset):
     def gt_poses(self) -> np.ndarray:
         return np.stack([pose for *_, pose in self._items])
 
+    def file_checks(self):
+        """The images of the selected frames, for :func:`neslam.data.preflight.preflight`."""
+        from neslam.data.preflight import FileCheck
+
+        size = (self.native_intrinsics.width, self.native_intrinsics.height)
+        for k, (_, color_path, depth_path, _) in enumerate(self._items):
+            yield FileCheck(color_path, "colour", size, index=k)
+            yield FileCheck(depth_path, "depth", size, index=k)
+
     def _load(self, item, index: int) -> RGBDFrame:
         n, color_path, depth_path, pose = item
         intr = self.native_intrinsics

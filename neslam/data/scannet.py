@@ -114,6 +114,15 @@ class ScanNetDataset(RGBDDataset):
         nan = np.full((4, 4), np.nan)
         return np.stack([nan if pose is None else pose for *_, pose in self._items])
 
+    def file_checks(self):
+        """The images of the selected frames, for :func:`neslam.data.preflight.preflight`
+        (colour of any size: it is resized to the depth camera's)."""
+        from neslam.data.preflight import FileCheck
+
+        for k, (_, color_path, depth_path, _) in enumerate(self._items):
+            yield FileCheck(color_path, "colour", None, index=k)
+            yield FileCheck(depth_path, "depth", self._depth_size, index=k)
+
     def _load(self, item, index: int) -> RGBDFrame:
         n, color_path, depth_path, pose = item
         depth = read_depth(depth_path, self.depth_scale)

@@ -47,7 +47,15 @@ def write_tum_trajectory(path: str | Path, timestamps, poses) -> None:
 
     Refuses (before writing anything) poses that are non-finite or not rigid.
     """
-    path = Path(path)
+    atomic_write_text(path, TUM_HEADER + "".join(tum_lines(timestamps, poses, path)))
+
+
+TUM_HEADER = "# timestamp tx ty tz qx qy qz qw\n"
+
+
+def tum_lines(timestamps, poses, path: str | Path = "trajectory") -> list[str]:
+    """The TUM text lines (newline-terminated) of ``(N,)`` timestamps and ``(N, 4, 4)``
+    camera-to-world poses; refuses non-finite or non-rigid poses, naming ``path``."""
     timestamps = np.asarray(timestamps, dtype=np.float64).reshape(-1)
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) != len(timestamps):
@@ -59,7 +67,5 @@ def write_tum_trajectory(path: str | Path, timestamps, poses) -> None:
         raise DataError(f"pose {bad} (t={timestamps[bad]:.6f}) is not a finite rigid transform",
                         path)
     tum = matrix_to_tum(torch.from_numpy(poses)).numpy()
-    lines = ["# timestamp tx ty tz qx qy qz qw\n"]
-    for t, row in zip(timestamps, tum):
-        lines.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in row) + "\n")
-    atomic_write_text(path, "".join(lines))
+    return [f"{t:.6f} " + " ".join(f"{v:.9f}" for v in row) + "\n"
+            for t, row in zip(timestamps, tum)]

@@ -170,6 +170,7 @@ class _Item:
     depth: Path
     clean: Path | None
     pose: np.ndarray | None
+    lines: tuple = ()  # (rgb.txt line, depth.txt line, depth_clean.txt line or None)
 
 
 class TUMDataset(RGBDDataset):
@@ -235,12 +236,14 @@ class TUMDataset(RGBDDataset):
         for k, (i, j) in enumerate(zip(ia.tolist(), ib.tolist())):
             rgb_path = _existing(root, rgb[i], root / "rgb.txt", rgb_lines[i])
             dep_path = _existing(root, dep[j], root / "depth.txt", dep_lines[j])
-            cl_path = None
+            cl_path = cl_line = None
             if clean is not None and i in clean:
                 c = clean[i]
                 cl_path = _existing(root, cl[c], root / "depth_clean.txt", cl_lines[c])
+                cl_line = cl_lines[c]
             pose = poses[k] if np.isfinite(poses[k]).all() else None
-            items.append(_Item(float(t_rgb[i]), rgb_path, dep_path, cl_path, pose))
+            items.append(_Item(float(t_rgb[i]), rgb_path, dep_path, cl_path, pose,
+                               (rgb_lines[i], dep_lines[j], cl_line)))
         self._stats = dict(n_rgb=len(t_rgb), n_depth=len(t_dep), n_associated=len(items),
                            rgb_span=(float(t_rgb.min()), float(t_rgb.max())))
         self._items = items
@@ -269,6 +272,19 @@ class TUMDataset(RGBDDataset):
             gt_span=(float(gt.min()), float(gt.max())) if len(gt) else None,
             camera=self.camera,
         )
+
+    def file_checks(self):
+        """The images of the selected frames, for :func:`neslam.data.preflight.preflight`."""
+        from neslam.data.preflight import FileCheck
+
+        size = (self.native_intrinsics.width, self.native_intrinsics.height)
+        root = self.root
+        for k, it in enumerate(self._items):
+            yield FileCheck(it.rgb, "colour", size, root / "rgb.txt", it.lines[0], k)
+            yield FileCheck(it.depth, "depth", size, root / "depth.txt", it.lines[1], k)
+            if it.clean is not None:
+                yield FileCheck(it.clean, "depth", size, root / "depth_clean.txt", it.lines[2],
+                                k)
 
     # --- frames -------------------------------------------------------------------------
     def _undistort(self, img: np.ndarray, interpolation: int) -> np.ndarray:

@@ -4,15 +4,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("data", help="dataset folder (TUM, Replica/NICE-SLAM or ScanNet layout)")
+    p.add_argument("data", nargs="?",
+                   help="dataset folder (TUM, Replica/NICE-SLAM or ScanNet layout)")
     p.add_argument("--config", help="YAML config; default: the shipped preset of the dataset kind "
                    "(neslam/configs/slam/<kind>.yaml)")
     p.add_argument("--out", help="run folder (default: runs/slam/<data name>-<time>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="clear a non-empty run folder (a neslam one only) first")
+    p.add_argument("--resume", metavar="RUN",
+                   help="continue the stopped run in folder RUN from its checkpoint (its own "
+                        "dataset and config)")
     p.add_argument("--device", help="cpu or cuda (overrides the config)")
     p.add_argument("--seed", type=int, help="seed (overrides the config)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -52,8 +59,13 @@ def default_config_path(kind: str) -> Path:
 
 
 def main(args: argparse.Namespace) -> int:
+    from neslam.errors import ConfigError, RunInterrupted
+
+    if args.resume:
+        return _resume(args)
+    if not args.data:
+        raise ConfigError("data", "give a dataset folder, or --resume RUN")
     from neslam.data import open_dataset
-    from neslam.errors import ConfigError
     from neslam.slam.config import load_config
     from neslam.slam.system import NeSLAM, dataset_kind
 
@@ -77,9 +89,50 @@ def main(args: argparse.Namespace) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else (
         Path("runs") / "slam" / f"{Path(args.data).resolve().name}-{stamp}")
+    slam = NeSLAM(cfg)  # checks the device before anything is written
     print(f"neslam run: {len(dataset)} frames of {args.data} ({kind}), config "
           f"{path or 'defaults'}, out {out}")
-    metrics = NeSLAM(cfg).run(dataset, out)
+    try:
+        metrics = slam.run(dataset, out, overwrite=args.overwrite)
+    except RunInterrupted as e:
+        print(f"neslam run: {e}", file=sys.stderr)
+        return 130
+    print(json.dumps(summary(metrics), indent=2))
+    return 0
+
+
+def _resume(args: argparse.Namespace) -> int:
+    """``neslam run --resume RUN``: reopen the run's frames and continue from its checkpoint."""
+    from neslam.data import open_dataset
+    from neslam.errors import NeslamError, OutputError, RunInterrupted
+    from neslam.slam.config import load_config
+    from neslam.slam.outputs import RUN_FILE, RunFolder
+    from neslam.slam.system import NeSLAM
+
+    given = [f"--{k.replace('_', '-')}" for k in ("config", "out", "device", "seed",
+                                                   "max_frames", "resolution")
+             if getattr(args, k) is not None] + (["--set"] if args.overrides else [])
+    if args.data or given or args.overwrite or args.mapping_only or args.mode:
+        raise NeslamError("--resume RUN takes the run's own dataset and config; drop "
+                          + " ".join(given + (["DATA"] if args.data else [])))
+    root = Path(args.resume)
+    if not (root / RUN_FILE).is_file():
+        raise OutputError(f"no {RUN_FILE}: not a neslam run folder to resume", root)
+    info = RunFolder(root).read_status()
+    ds = info.get("dataset") or {}
+    if not ds.get("root"):
+        raise OutputError(f"{RUN_FILE} does not say which dataset the run used", root)
+    res = ds.get("resolution")
+    dataset = open_dataset(ds["root"], resolution=tuple(res) if res else None,
+                           stride=ds.get("stride") or 1, max_frames=ds.get("max_frames"))
+    slam = NeSLAM(load_config(root / "config.yaml"))
+    print(f"neslam run: resuming {root} at frame {info.get('frames_done', 0)} of "
+          f"{len(dataset)} ({ds['root']})")
+    try:
+        metrics = slam.run(dataset, root, resume=True)
+    except RunInterrupted as e:
+        print(f"neslam run: {e}", file=sys.stderr)
+        return 130
     print(json.dumps(summary(metrics), indent=2))
     return 0
 

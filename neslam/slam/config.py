@@ -311,6 +311,11 @@ class OutputConfig:
     render_surface: int = 16
     render_chunk: int = 4096
     mesh: bool = True
+    # checkpoint.pt (for --resume, `neslam render` / `neslam mesh`): after every
+    # checkpoint_every frames (0 = by time only), after checkpoint_s seconds of work since the
+    # last one, and at the end
+    checkpoint_every: int = 0
+    checkpoint_s: float = 300.0
     # Python threads rendering the finish's views side by side (0 = one per core); each
     # torch op keeps the run's `threads` intra-op threads
     threads: int = 0
@@ -493,6 +498,8 @@ class SLAMConfig:
         _check_range("output.render_chunk", self.output.render_chunk, 1, 10_000_000)
         _check_range("output.render_strat", self.output.render_strat, 0, 1024)
         _check_range("output.render_surface", self.output.render_surface, 1, 1024)
+        _check_range("output.checkpoint_every", o.checkpoint_every, 0, 10_000_000)
+        _check_range("output.checkpoint_s", o.checkpoint_s, 0, 1e7)
 
 
 # --- loading -----------------------------------------------------------------------------------

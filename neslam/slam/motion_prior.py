@@ -41,6 +41,10 @@ class OdometryPrior:
         self.failures: list[int] = []
         self.seconds = 0.0
 
+    def __getstate__(self) -> dict:
+        # the OpenCV odometry object does not pickle (checkpoints); it is remade on first use
+        return {**self.__dict__, "odom": None, "K": None}
+
     def guess(self, frame: RGBDFrame, cv_guess: torch.Tensor) -> tuple[torch.Tensor, bool]:
         from neslam.baselines.dense_odometry import make_odometry, relative_transform
 

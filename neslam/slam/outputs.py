@@ -2,8 +2,13 @@
 
 Layout of ``OUT``::
 
+    run.json           the folder's status (running / finished / failed / interrupted), the
+                       frames done, the command, the dataset, the last checkpoint
     config.yaml        the configuration actually used
-    trajectory.txt     TUM format, rewritten (atomically) as frames are tracked
+    checkpoint.pt      the state of the run for ``--resume``, ``neslam render``, ``neslam mesh``
+                       (see neslam.slam.checkpoint)
+    trajectory.txt     TUM format: one line appended (and flushed) per tracked frame, rewritten
+                       (atomically) with bundle adjustment's refinements at the end
     mesh.ply           marching-cubes mesh with vertex colours, culled to seen space and
                        free of floaters (see neslam.slam.mesh)
     mesh_views/        view_XX.png: the mesh from an overview and a few camera poses
@@ -15,8 +20,9 @@ Layout of ``OUT``::
     log.txt            tracking failures, skipped frames, timings
     keypoint_net_refined.pt   keypoint mode: the detector after online refinement
 
-Every file is written to a temporary name first and moved into place, so a crash never
-leaves a half-written output.
+Every file but the growing trajectory.txt is written to a temporary name first and moved into
+place, so a crash never leaves a half-written output; run.json says whether the folder is
+complete.
 """
 
 from __future__ import annotations
@@ -25,13 +31,15 @@ import contextlib
 import json
 import math
 import os
+import shutil
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from neslam.data.trajectory import write_tum_trajectory
+from neslam.data.trajectory import TUM_HEADER, tum_lines, write_tum_trajectory
+from neslam.errors import OutputError
 from neslam.io_utils import atomic_write_bytes, atomic_write_text
 from neslam.slam.threads import thread_count, thread_map
 from neslam.viz import colorize, encode_png
@@ -52,8 +60,44 @@ def _json_safe(x):
     return x
 
 
+RUN_FILE = "run.json"  # the folder's status: running / finished / failed / interrupted
+
+
+def prepare_folder(root: str | Path, overwrite: bool = False, resume: bool = False) -> Path:
+    """Check (and with ``overwrite`` clear) a run folder before anything is written to it.
+
+    A non-empty folder is refused unless ``overwrite`` (only a neslam run folder is cleared,
+    never another folder) or ``resume``; a path that is a file, or a folder that cannot be
+    made or written, is refused with the reason.
+    """
+    root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise OutputError("is a file, not a run folder", root)
+    if resume:
+        if not (root / RUN_FILE).is_file():
+            raise OutputError(f"no {RUN_FILE}: not a neslam run folder to resume", root)
+    elif root.is_dir() and any(root.iterdir()):
+        if not overwrite:
+            raise OutputError("run folder is not empty (an earlier run?); pass --overwrite to "
+                              "clear it or --resume to continue it", root)
+        if not ((root / RUN_FILE).is_file() or (root / "config.yaml").is_file()):
+            raise OutputError(f"not a neslam run folder (no {RUN_FILE}); refusing to clear it",
+                              root)
+        for p in root.iterdir():
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise OutputError(f"cannot write the run folder ({e.strerror or e})", root) from None
+    return root
+
+
 class RunFolder:
-    """Writer of one run's outputs (see the module docstring)."""
+    """Writer of one run's outputs (see the module docstring); ``root`` must have passed
+    :func:`prepare_folder`."""
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
@@ -61,6 +105,49 @@ class RunFolder:
         self.renders = self.root / "renders"
         self.priors = self.root / "priors"  # the depth prior (D, S) of the rendered frames
         self._log_lines: list[str] = []
+        self._traj = None  # trajectory.txt open for appending during the frame loop
+
+    @property
+    def run_path(self) -> Path:
+        return self.root / RUN_FILE
+
+    def read_status(self) -> dict:
+        """``run.json`` (empty if there is none)."""
+        try:
+            return json.loads(self.run_path.read_text())
+        except FileNotFoundError:
+            return {}
+        except (OSError, ValueError) as e:
+            raise OutputError(f"unreadable {RUN_FILE} ({e})", self.root) from None
+
+    def write_status(self, **fields) -> dict:
+        """Update ``run.json`` with ``fields`` (atomically) and return it."""
+        info = {**self.read_status(), **fields, "updated": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        atomic_write_text(self.run_path, json.dumps(_json_safe(info), indent=2) + "\n")
+        return info
+
+    def begin_trajectory(self, stamps, poses) -> None:
+        """Rewrite trajectory.txt with the poses so far and keep it open for
+        :meth:`append_pose` (one line per tracked frame, flushed)."""
+        self.close_trajectory()
+        if len(stamps):
+            self.write_trajectory(stamps, poses)
+        else:
+            atomic_write_text(self.trajectory_path, TUM_HEADER)
+        self._traj = open(self.trajectory_path, "a", encoding="utf-8")
+
+    def append_pose(self, stamp: float, pose) -> None:
+        """One frame's pose, appended and flushed: a killed run keeps every tracked frame
+        (as tracked; the final rewrite has bundle adjustment's refinements)."""
+        if self._traj is None:
+            return
+        self._traj.write(tum_lines([stamp], np.asarray(pose)[None], self.trajectory_path)[0])
+        self._traj.flush()
+
+    def close_trajectory(self) -> None:
+        if self._traj is not None:
+            self._traj.close()
+            self._traj = None
 
     @property
     def trajectory_path(self) -> Path:
@@ -81,6 +168,7 @@ class RunFolder:
 
     def write_trajectory(self, stamps, poses) -> None:
         if len(stamps):
+            self.close_trajectory()
             write_tum_trajectory(self.trajectory_path, stamps, poses)
 
     def write_mesh(self, mesh) -> None:
@@ -101,9 +189,10 @@ class RunFolder:
         return paths
 
     def write_render(self, index: int, color: np.ndarray, depth: np.ndarray, std: np.ndarray,
-                     max_depth: float) -> list[Path]:
-        """Colour ``(H, W, 3)`` RGB [0, 1], depth and std ``(H, W)`` metres -> three PNGs."""
-        stem = self.renders / f"frame_{index:05d}"
+                     max_depth: float, stem: str | None = None) -> list[Path]:
+        """Colour ``(H, W, 3)`` RGB [0, 1], depth and std ``(H, W)`` metres -> three PNGs
+        ``renders/frame_<index>_*.png`` (``<root>/<stem>_*.png`` with a ``stem``)."""
+        stem = self.renders / f"frame_{index:05d}" if stem is None else self.root / stem
         rgb = (np.clip(color, 0, 1) * 255 + 0.5).astype(np.uint8)[..., ::-1]
         valid = np.isfinite(depth) & (depth > 0)
         std_max = float(np.percentile(std[valid], 95)) if valid.any() else 1.0
@@ -353,6 +442,33 @@ def mesh_view_poses(poses: list, mesh, n: int) -> list[np.ndarray]:
     return views[:n]
 
 
+def stopped_metrics(slam, dataset, gt: np.ndarray, wall: float, status: str,
+                    error: BaseException) -> dict:
+    """metrics.json of a run that stopped early: what ran (its trajectory against GT, the
+    tracking record, the timings); the map figures need the finish (``--resume``)."""
+    import torch
+
+    st = slam.state
+    metrics: dict = {"status": status, "error": f"{type(error).__name__}: {error}",
+                     "dataset": str(getattr(dataset, "root", "")), "kind": slam.cfg.dataset,
+                     "frames_done": len(st.poses), "frames": len(dataset), "errors": {}}
+    metrics["tracking"] = {"failures": len(st.failures),
+                           "failed_frames": [[i, r] for i, r in st.failures]}
+    metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
+                          "handed_over": [list(h) for h in st.handed_over]}
+    have_gt = np.isfinite(gt.reshape(len(gt), -1)).all(1)
+    if have_gt.sum() >= 3 and len(st.poses) >= 3:
+        try:
+            metrics["trajectory"] = trajectory_metrics(
+                dataset.timestamps(), gt, np.asarray(st.stamps), torch.stack(st.poses).numpy(),
+                rpe_delta=min(30, len(st.poses) - 1))
+        except Exception as e:  # noqa: BLE001
+            metrics["errors"]["trajectory"] = f"{type(e).__name__}: {e}"
+    if getattr(slam, "mapper", None) is not None:
+        metrics["timing"] = slam.timings(wall)
+    return metrics
+
+
 def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     """Mesh, renders and metrics of a finished :class:`~neslam.slam.system.NeSLAM` run.
 
@@ -368,8 +484,8 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     cfg, st, out = slam.cfg, slam.state, slam.out
     t0 = time.perf_counter()
     parts: dict = {}  # seconds of each part of the finish
-    metrics: dict = {"dataset": str(getattr(dataset, "root", "")), "kind": cfg.dataset,
-                     "mapping_only": cfg.mapping_only, "errors": {}}
+    metrics: dict = {"status": "finished", "dataset": str(getattr(dataset, "root", "")),
+                     "kind": cfg.dataset, "mapping_only": cfg.mapping_only, "errors": {}}
     metrics["tracking"] = {
         "failures": len(st.failures),
         "failed_frames": [[i, r] for i, r in st.failures],
@@ -384,6 +500,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     if getattr(slam, "keypoints", None) is not None:
         metrics["tracking"]["keypoints"] = slam.keypoints.summary()
     metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
+                          "handed_over": [list(h) for h in st.handed_over],
                           "window": cfg.window(), "prior_online_updates": st.prior_updates}
     ms = getattr(getattr(slam, "mapper", None), "stats", None)
     if ms is not None:

@@ -20,8 +20,12 @@ import contextlib
 import copy
 import logging
 import math
+import os
 import queue
 import resource
+import signal
+import socket
+import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -31,12 +35,22 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from neslam import __version__
 from neslam.data.frame import RGBDDataset, RGBDFrame
-from neslam.errors import DataError, NeslamError, ShapeError
+from neslam.data.preflight import preflight
+from neslam.errors import (
+    ConfigError,
+    DataError,
+    NeslamError,
+    OutputError,
+    RunInterrupted,
+    ShapeError,
+)
+from neslam.slam.checkpoint import restore
 from neslam.slam.config import SLAMConfig
 from neslam.slam.keyframes import Keyframe, frame_points, is_keyframe, select_window
 from neslam.slam.mapper import Mapper
-from neslam.slam.outputs import RunFolder
+from neslam.slam.outputs import RUN_FILE, RunFolder, prepare_folder
 from neslam.slam.priors import DepthPrior, PixelSelector, RandomPixelSelector, prior_from_config
 from neslam.slam.tracker import Tracker, TrackTarget, constant_velocity, orthonormalize
 
@@ -70,6 +84,46 @@ def dataset_kind(dataset: RGBDDataset) -> str:
     return "replica"
 
 
+def dataset_info(dataset: RGBDDataset) -> dict:
+    """What a run folder records of its frames, to reopen them (``--resume``) and to tell
+    other frames apart."""
+    stamps = dataset.timestamps()
+    root = getattr(dataset, "root", None)
+    return {"root": str(Path(root).resolve()) if root is not None else None,
+            "type": type(dataset).__name__, "frames": len(dataset),
+            "resolution": list(getattr(dataset, "resolution", None) or []) or None,
+            "stride": getattr(dataset, "stride", 1),
+            "max_frames": getattr(dataset, "max_frames", None),
+            "first_stamp": round(float(stamps[0]), 6), "last_stamp": round(float(stamps[-1]), 6)}
+
+
+def check_device(name: str) -> None:
+    """A :class:`ConfigError` unless torch can use device ``name`` on this machine."""
+    if not name.startswith("cuda"):
+        return
+    if not torch.cuda.is_available():
+        why = "this torch is a CPU build" if torch.version.cuda is None else "no GPU was found"
+        raise ConfigError("device", f"'{name}' is not available ({why}); use --device cpu")
+    index = torch.device(name).index
+    if index is not None and index >= torch.cuda.device_count():
+        raise ConfigError("device", f"'{name}' does not exist: this machine has "
+                                    f"{torch.cuda.device_count()} CUDA device(s)")
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 @dataclass
 class RunState:
     stamps: list = field(default_factory=list)
@@ -78,6 +132,9 @@ class RunState:
     keyframes: list = field(default_factory=list)
     failures: list = field(default_factory=list)  # (index, reason)
     skipped_mapping: list = field(default_factory=list)
+    # mapping turns of frames without usable depth, each taken by the next usable frame:
+    # (frame that passed it, frame that took it or None while owed)
+    handed_over: list = field(default_factory=list)
     skipped_frames: list = field(default_factory=list)
     last_kf: int | None = None
     queued: int = 0  # mapping jobs submitted
@@ -108,6 +165,7 @@ class NeSLAM:
         if device is not None:
             cfg.device = device
         cfg.validate()
+        check_device(cfg.device)
         self.cfg = cfg
         self.device = torch.device(cfg.device)
         self.depth_prior = depth_prior or prior_from_config(cfg.prior, cfg.device)
@@ -117,6 +175,8 @@ class NeSLAM:
         self.keypoints = None  # KeypointFrontend in keypoint-tracking mode
         self.odometry = None  # OdometryPrior with tracking.motion_prior=odometry
         self.stage_s: dict[str, float] = {}  # seconds per stage of the frame loop
+        self._stop_signal: str | None = None  # set by Ctrl-C / SIGTERM during run()
+        self._worker_error: list = []
 
     # --- set-up ------------------------------------------------------------------------------
     def _make_field(self, points_w: torch.Tensor, pose: torch.Tensor):
@@ -250,22 +310,68 @@ class NeSLAM:
         return orthonormalize(res.pose.double())
 
     # --- the run -----------------------------------------------------------------------------
-    def run(self, dataset: RGBDDataset, out_dir: str | Path) -> dict:
-        cfg = self.cfg
+    def run(self, dataset: RGBDDataset, out_dir: str | Path, overwrite: bool = False,
+            resume: bool = False) -> dict:
+        """Run over ``dataset`` into the run folder ``out_dir`` and return the metrics.
+
+        A non-empty ``out_dir`` is refused unless ``overwrite`` (clears it first) or
+        ``resume`` (continues the stopped run there from its checkpoint; the configuration
+        is the checkpoint's). Every frame's files are checked before the first frame. On
+        Ctrl-C or SIGTERM the run stops after the current frame, saves its trajectory, a
+        checkpoint and the metrics of what ran, and raises :class:`RunInterrupted`.
+        """
         self._t_begin = time.perf_counter()
+        out_dir = Path(out_dir)
         if len(dataset) == 0:
             raise DataError("dataset has no frames", getattr(dataset, "root", None))
-        if cfg.dataset == "auto":
-            cfg = self.cfg = replace(cfg, dataset=dataset_kind(dataset))
-        if cfg.threads:
-            torch.set_num_threads(cfg.threads)
+        ckpt = None
+        if resume:
+            ckpt = self._load_resume(out_dir, dataset)
+        if self.cfg.dataset == "auto":
+            self.cfg = replace(self.cfg, dataset=dataset_kind(dataset))
+        cfg = self.cfg
         gt = dataset.gt_poses()
         if cfg.mapping_only and not np.isfinite(gt.reshape(len(gt), -1)).all(1).any():
             raise DataError("mapping-only mode needs ground-truth poses; this dataset has none",
                             getattr(dataset, "root", None))
+        preflight(dataset)
+        self._dataset = dataset_info(dataset)
+        prepare_folder(out_dir, overwrite=overwrite, resume=resume)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         self.out = RunFolder(out_dir)
-        self.out.write_config(cfg)
+        if not resume:
+            self.out.write_config(cfg)
+        self._init_run_state()
+        start = restore(self, ckpt) if ckpt is not None else 0
+        self._next_frame, self._at_boundary = start, True
+        self.out.begin_trajectory(self.state.stamps, self._pose_array())
+        self.out.write_status(status="running", pid=os.getpid(), host=socket.gethostname(),
+                              frames=len(dataset), frames_done=start, dataset=self._dataset,
+                              command=sys.argv, version=__version__,
+                              **({"resumed_at": start} if resume else {"started": _now()}))
+        if resume:
+            self._note(f"resumed at frame {start} of {len(dataset)}")
+        t_start = time.perf_counter()
+        cpu_start = time.process_time()  # every thread's CPU time: the cores the loop used
+        try:
+            with self._stop_handlers():
+                self._frames(dataset, gt, start)
+        except BaseException as e:
+            self._stopped(dataset, gt, e, time.perf_counter() - t_start)
+        self._loop_cpu_s = time.process_time() - cpu_start
+        self._take_up_refined(None)  # parallel: the jobs that finished after the last frame
+        self._apply_refined()
+        wall = time.perf_counter() - t_start
+        self._write_trajectory()
+        self._checkpoint()  # the finished map: for `neslam render` / `neslam mesh`
+        summary = self._finish(dataset, gt, wall)
+        self.out.write_status(status="finished", frames_done=len(dataset), finished=_now())
+        return summary
+
+    def _init_run_state(self) -> None:
+        cfg = self.cfg
         self.state = RunState()
         self.stage_s = {}
         self._lock = threading.Lock()
@@ -278,6 +384,8 @@ class NeSLAM:
         self._map_jobs: list[int] = []
         self._tracked_map: tuple[int, int] | None = None
         self._applied: set[int] = set()  # jobs whose refined poses were taken up
+        self._worker_error: list = []
+        self._last_checkpoint = time.perf_counter()
         self.tracker = Tracker(cfg, cfg.tracking_lr(), cfg.seed, self.device)
         if cfg.tracking.selector == "keypoints" and not cfg.mapping_only:
             from neslam.slam.keypoint_tracking import KeypointFrontend
@@ -289,87 +397,148 @@ class NeSLAM:
             self.odometry = OdometryPrior(cfg.tracking.max_translation,
                                           cfg.tracking.max_rotation_deg,
                                           cfg.tracking.odometry_points)
-        t_start = time.perf_counter()
-        cpu_start = time.process_time()  # every thread's CPU time: the cores the loop used
-        self._frames(dataset, gt)
-        self._loop_cpu_s = time.process_time() - cpu_start
-        self._take_up_refined(None)  # parallel: the jobs that finished after the last frame
-        self._apply_refined()
-        wall = time.perf_counter() - t_start
-        self._write_trajectory()
-        summary = self._finish(dataset, gt, wall)
-        return summary
 
-    def _frames(self, dataset: RGBDDataset, gt: np.ndarray) -> None:
+    def _load_resume(self, out_dir: Path, dataset: RGBDDataset) -> dict:
+        """The checkpoint of a stopped run in ``out_dir``, checked against ``dataset``; the
+        run's configuration becomes the checkpoint's."""
+        from neslam.slam.checkpoint import checkpoint_path, load_checkpoint
+
+        info = RunFolder(out_dir).read_status() if (out_dir / RUN_FILE).is_file() else {}
+        if not info:
+            raise OutputError(f"no {RUN_FILE}: not a neslam run folder to resume", out_dir)
+        if info.get("status") == "finished":
+            raise OutputError("this run already finished; nothing to resume", out_dir)
+        pid = info.get("pid")
+        if info.get("status") == "running" and info.get("host") == socket.gethostname() \
+                and isinstance(pid, int) and pid != os.getpid() and _alive(pid):
+            raise OutputError(f"this run is still going (process {pid})", out_dir)
+        ckpt = load_checkpoint(checkpoint_path(out_dir), map_location=self.device)
+        want, have = ckpt["dataset"], dataset_info(dataset)
+        if (want["frames"], want["first_stamp"], want["last_stamp"]) != \
+                (have["frames"], have["first_stamp"], have["last_stamp"]):
+            raise DataError(f"not the frames this run started on ({want['frames']} frames of "
+                            f"{want['root']}; got {have['frames']} of {have['root']})",
+                            out_dir / RUN_FILE)
+        self.cfg = SLAMConfig.from_dict(ckpt["config"])
+        return ckpt
+
+    @contextlib.contextmanager
+    def _stop_handlers(self):
+        """Ctrl-C / SIGTERM ask the frame loop to stop at the next frame boundary (a second
+        Ctrl-C stops at once); only in the main thread, where Python delivers signals."""
+        self._stop_signal = None
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def handler(signum, _frame):
+            if self._stop_signal is not None and signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            self._stop_signal = signal.Signals(signum).name
+
+        old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    def _checkpoint(self) -> None:
+        """checkpoint.pt of the state before frame ``_next_frame`` (parallel mode: once the
+        mapper has finished every queued job, so that nothing moves while it is saved)."""
+        from neslam.slam.checkpoint import checkpoint_path, save_checkpoint
+
+        with self._cond:
+            while self.state.mapped < self.state.queued and not self._worker_error:
+                self._cond.wait(timeout=1.0)
+        if self._worker_error:
+            return
+        t = time.perf_counter()
+        nbytes = save_checkpoint(self, checkpoint_path(self.out.root), self._next_frame,
+                                 self._dataset)
+        self.stage_s["checkpoint"] = self.stage_s.get("checkpoint", 0.0) \
+            + time.perf_counter() - t
+        self._last_checkpoint = time.perf_counter()
+        self.out.write_status(frames_done=self._next_frame,
+                              checkpoint={"next_frame": self._next_frame, "time": _now(),
+                                          "mb": round(nbytes / 2**20, 1)})
+
+    def _maybe_checkpoint(self, n: int) -> None:
+        o = self.cfg.output
+        if self._next_frame >= n:
+            return  # the end: the final checkpoint follows
+        if (o.checkpoint_every and self._next_frame % o.checkpoint_every == 0) or \
+                time.perf_counter() - self._last_checkpoint >= o.checkpoint_s:
+            self._checkpoint()
+
+    def _stopped(self, dataset: RGBDDataset, gt: np.ndarray, error: BaseException,
+                 wall: float) -> None:
+        """The frame loop stopped early (a signal, an error): keep what ran, then raise.
+
+        At a frame boundary (a stop signal, a frame that failed to load) the state is
+        consistent and a checkpoint is saved; after a fault inside a frame the last
+        checkpoint stands. The trajectory, the metrics of the frames that ran and the
+        folder's status are written either way.
+        """
+        from neslam.slam.outputs import stopped_metrics
+
+        interrupted = isinstance(error, (RunInterrupted, KeyboardInterrupt))
+        status = "interrupted" if interrupted else "failed"
+        saved = False
+        try:
+            if self._at_boundary and self._next_frame > 0 and not self._worker_error:
+                self._checkpoint()
+                saved = True
+            self._take_up_refined(None)
+            self._apply_refined()
+            self._write_trajectory()
+            metrics = stopped_metrics(self, dataset, gt, wall, status, error)
+            self.out.write_metrics(metrics)
+            self.out.write_status(status=status, error=f"{type(error).__name__}: {error}",
+                                  frames_done=len(self.state.poses),
+                                  checkpoint_saved_now=saved)
+        finally:
+            self.out.close_trajectory()
+        ckpt = self.out.read_status().get("checkpoint")
+        where = (f"continue with: neslam run --resume {self.out.root}" if ckpt
+                 else "no checkpoint was saved yet")
+        self._note(f"{status} after {len(self.state.poses)} of {len(dataset)} frames: "
+                   f"{type(error).__name__}: {error}")
+        if interrupted:
+            raise RunInterrupted(
+                f"{getattr(error, 'signal_name', None) or 'interrupted'}: stopped after "
+                f"{len(self.state.poses)} of {len(dataset)} frames; trajectory, metrics"
+                f"{' and checkpoint' if ckpt else ''} saved in {self.out.root}; {where}",
+                getattr(error, "signal_name", "SIGINT")) from None
+        raise error
+
+    def _pose_array(self) -> np.ndarray:
+        st = self.state
+        return torch.stack(st.poses).numpy() if st.poses else np.zeros((0, 4, 4))
+
+    def _frames(self, dataset: RGBDDataset, gt: np.ndarray, start: int = 0) -> None:
         cfg, st = self.cfg, self.state
         jobs: queue.Queue = queue.Queue()
-        worker_error: list = []
+        worker_error = self._worker_error
         worker = None
-        bar = tqdm(range(len(dataset)), desc="neslam run", unit="frame", dynamic_ncols=True)
+        bar = tqdm(range(start, len(dataset)), desc="neslam run", unit="frame",
+                   dynamic_ncols=True, initial=start, total=len(dataset))
         try:
             for i in bar:
-                if cfg.mode == "parallel":
-                    with self._stage("wait_for_map"):
-                        self._take_map(i, worker_error)
-                    st.track_map[i] = self._tracked_map
-                self._apply_refined()
+                if self._stop_signal:
+                    raise RunInterrupted(f"{self._stop_signal} received", self._stop_signal)
                 with self._stage("load"):
                     frame = dataset[i]
-                pose = self._frame_pose(frame, gt, i)
-                if pose is None:
-                    continue
-                with self._stage("prior"):
-                    kf = self._prepare(frame, pose)
-                with self._stage("detection"):
-                    det = self.keypoints.detect(kf.color, kf.depth) if self.keypoints else None
-                if not st.poses and self.field is None:
-                    self.field = self._make_field(frame_points(kf, 4096, self._gen_kf), kf.pose)
-                    self.mapper = Mapper(self.field, cfg, cfg.seed)
-                    self._track_field = self.field
-                elif st.poses and not cfg.mapping_only:
-                    guess = constant_velocity(st.poses[-1], st.poses[-2] if len(st.poses) > 1
-                                              else None)
-                    ok = False
-                    if self.odometry is not None:
-                        with self._stage("odometry"):
-                            guess, ok = self.odometry.guess(frame, guess)
-                        if not ok:  # the previous frame is always remembered here
-                            self._note(f"frame {frame.index}: RGB-D odometry failed or jumped; "
-                                       f"constant-velocity guess used")
-                    if st.mapped == 0:
-                        pose = guess  # nothing mapped yet: nothing to track against
-                    else:
-                        with self._stage("tracking"):
-                            pose = self._track(frame, kf, guess, det, ok)
-                    kf.pose = pose.to(self.device).float()
-                if det is not None:
-                    self.keypoints.remember(det, kf.pose, frame.index)
-                if self.odometry is not None:
-                    self.odometry.remember(frame, pose)
-                st.stamps.append(float(frame.timestamp))
-                st.position[frame.index] = len(st.poses)
-                st.poses.append(pose.double().cpu())
-                st.indices.append(i)
-                n_kf = len(st.keyframes)
-                self._schedule(kf, jobs)
-                if len(st.keyframes) > n_kf:
-                    # in the tracking thread: the nets updated here are the ones it uses
-                    fld = self._track_field if cfg.mode == "parallel" else self.field
-                    if self.keypoints is not None:
-                        self.keypoints.remember_keyframe(det, kf.pose, frame.index)
-                        with self._stage("refinement"):
-                            self.keypoints.maybe_refine(kf, fld)
-                    if getattr(self.depth_prior, "online", False):
-                        with self._stage("prior_online"):
-                            self._update_prior(frame, kf, fld)
+                self._at_boundary = False
+                self._frame(i, frame, gt, jobs)
                 if cfg.mode == "parallel" and worker is None:
                     worker = threading.Thread(target=self._worker, args=(jobs, worker_error),
                                               name="neslam-mapper", daemon=True)
                     worker.start()
                 if worker_error:
                     raise worker_error[0]
-                if len(st.poses) % 10 == 0:
-                    self._write_trajectory()
+                self._at_boundary, self._next_frame = True, i + 1
+                self._maybe_checkpoint(len(dataset))
                 bar.set_postfix(kf=len(st.keyframes), fail=len(st.failures))
         finally:
             if worker is not None:
@@ -378,6 +547,63 @@ class NeSLAM:
             bar.close()
         if worker_error:
             raise worker_error[0]
+
+    def _frame(self, i: int, frame: RGBDFrame, gt: np.ndarray, jobs: queue.Queue) -> None:
+        """Track frame ``i`` and schedule its mapping."""
+        cfg, st = self.cfg, self.state
+        if cfg.mode == "parallel":
+            with self._stage("wait_for_map"):
+                self._take_map(i, self._worker_error)
+            st.track_map[i] = self._tracked_map
+        self._apply_refined()
+        pose = self._frame_pose(frame, gt, i)
+        if pose is None:
+            return
+        with self._stage("prior"):
+            kf = self._prepare(frame, pose)
+        with self._stage("detection"):
+            det = self.keypoints.detect(kf.color, kf.depth) if self.keypoints else None
+        if not st.poses and self.field is None:
+            self.field = self._make_field(frame_points(kf, 4096, self._gen_kf), kf.pose)
+            self.mapper = Mapper(self.field, cfg, cfg.seed)
+            self._track_field = self.field
+        elif st.poses and not cfg.mapping_only:
+            guess = constant_velocity(st.poses[-1], st.poses[-2] if len(st.poses) > 1
+                                      else None)
+            ok = False
+            if self.odometry is not None:
+                with self._stage("odometry"):
+                    guess, ok = self.odometry.guess(frame, guess)
+                if not ok:  # the previous frame is always remembered here
+                    self._note(f"frame {frame.index}: RGB-D odometry failed or jumped; "
+                               f"constant-velocity guess used")
+            if st.mapped == 0:
+                pose = guess  # nothing mapped yet: nothing to track against
+            else:
+                with self._stage("tracking"):
+                    pose = self._track(frame, kf, guess, det, ok)
+            kf.pose = pose.to(self.device).float()
+        if det is not None:
+            self.keypoints.remember(det, kf.pose, frame.index)
+        if self.odometry is not None:
+            self.odometry.remember(frame, pose)
+        st.stamps.append(float(frame.timestamp))
+        st.position[frame.index] = len(st.poses)
+        st.poses.append(pose.double().cpu())
+        st.indices.append(i)
+        self.out.append_pose(st.stamps[-1], st.poses[-1].numpy())
+        n_kf = len(st.keyframes)
+        self._schedule(kf, jobs)
+        if len(st.keyframes) > n_kf:
+            # in the tracking thread: the nets updated here are the ones it uses
+            fld = self._track_field if cfg.mode == "parallel" else self.field
+            if self.keypoints is not None:
+                self.keypoints.remember_keyframe(det, kf.pose, frame.index)
+                with self._stage("refinement"):
+                    self.keypoints.maybe_refine(kf, fld)
+            if getattr(self.depth_prior, "online", False):
+                with self._stage("prior_online"):
+                    self._update_prior(frame, kf, fld)
 
     def _apply_refined(self) -> None:
         """Hand the mapper's refined keyframe poses to the trajectory and to what tracking
@@ -451,17 +677,25 @@ class NeSLAM:
         cfg, st = self.cfg, self.state
         H, W = kf.depth.shape
         min_valid = max(int(cfg.mapping.min_valid_ratio * H * W), 1)
+        first = st.last_kf is None
+        turn = first or kf.index % cfg.mapping.every == 0
+        owed = bool(st.handed_over) and st.handed_over[-1][1] is None
         if kf.n_valid < min_valid:
             st.skipped_mapping.append(kf.index)
+            if turn and not owed:
+                st.handed_over.append((kf.index, None))
+            passed = "; its mapping turn goes to the next usable frame" if turn else ""
             self._note(f"frame {kf.index}: {kf.n_valid} valid depth pixels (< {min_valid}); "
-                       f"not mapped, not a keyframe")
+                       f"not a keyframe{passed}")
             return
-        first = st.last_kf is None
+        if owed:
+            st.handed_over[-1] = (st.handed_over[-1][0], kf.index)
+            self._note(f"frame {kf.index}: maps in place of frame {st.handed_over[-1][0]}")
         if is_keyframe(kf.index, st.last_kf, cfg.mapping.keyframe_every, kf.n_valid, min_valid):
             with self._lock:
                 st.keyframes.append(kf)
             st.last_kf = kf.index
-        if not (first or kf.index % cfg.mapping.every == 0):
+        if not (turn or owed):
             return
         st.queued += 1
         if cfg.mode == "sequential":
