@@ -2,8 +2,9 @@
 the command line) and runs the ``neslam`` command line on it as its own process.
 
 A case passes when the command exits with the expected code, prints no traceback, its one
-error line says what the case expects, and nothing done before the fault is lost (a check per
-case: an earlier run left intact, the frames tracked before a stop kept, nothing half-written).
+error line says what the case expects, and nothing done before the fault is lost: a refused
+run leaves no folder behind, and a check per case sees an earlier run left intact, the frames
+tracked before a stop kept, a resumed run finished.
 Writes ``OUT/results.json`` and ``OUT/results.md`` (the README's table). The same cases run
 in-process in ``tests/test_bad_input.py`` (all but the signal ones, which
 ``tests/slam/test_durable_runs.py`` covers).
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -294,6 +296,7 @@ def run_case(case: Case, data: Path, run: Path, in_process: bool) -> dict:
     """Run one case; its record: exit code, traceback seen, error line, problems."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     cmd = [sys.executable, "-m", "neslam.cli"]
+    existed = run.exists()
     t = time.time()
     if in_process:
         import contextlib
@@ -333,6 +336,8 @@ def run_case(case: Case, data: Path, run: Path, in_process: bool) -> dict:
         problems.append("traceback")
     if case.msg and not any(case.msg in x for x in lines):
         problems.append(f"no error line with '{case.msg}'")
+    if rc not in (0, 130) and not existed and run.exists():
+        problems.append(f"a refused run left {run} behind")
     if case.check is not None:
         try:
             p = case.check(data, run)
@@ -340,9 +345,12 @@ def run_case(case: Case, data: Path, run: Path, in_process: bool) -> dict:
             p = f"check failed: {type(e).__name__}: {e}"
         if p:
             problems.append(p)
-    first = next((k for k, x in enumerate(lines) if x.startswith("neslam ")), None)
-    return {"case": case.name, "rc": rc, "traceback": traceback,
-            "message": " ".join(lines[first:first + 2]) if first is not None else "",
+    # what the user reads: the line with the expected words (the pre-flight check's own line
+    # for its file), else the first error line
+    hit = next((x for x in lines if case.msg and case.msg in x), lines[0] if lines else "")
+    if not hit and rc == 0 and not problems:
+        hit = "(runs to the end: status finished, every frame in trajectory.txt)"
+    return {"case": case.name, "rc": rc, "traceback": traceback, "message": hit,
             "problems": problems,
             "seconds": round(time.time() - t, 1)}
 
@@ -382,7 +390,10 @@ def main(argv: list[str] | None = None) -> int:
     md = [f"{len(results)} cases, {sum(r['traceback'] for r in results)} tracebacks, "
           f"{len(bad)} failing", "", "| case | exit | what the user reads |", "|---|---|---|"]
     for r in results:
-        msg = r["message"].replace("|", "\\|").replace(str(work), "…")[:140]
+        msg = r["message"].replace("|", "\\|")
+        for root in (str(work.resolve()), str(work), str(a.out)):
+            msg = re.sub(re.escape(root) + r"/\d\d/", "…/", msg).replace(root, "…")
+        msg = msg if len(msg) <= 150 else msg[:149] + "…"
         flag = f" **{r['problems']}**" if r["problems"] else ""
         md.append(f"| {r['case']} | {r['rc']} | {msg}{flag} |")
     (a.out / "results.md").write_text("\n".join(md) + "\n")

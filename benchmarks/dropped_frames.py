@@ -43,7 +43,10 @@ def drop_frames(src: Path, dst: Path, every: int) -> int:
     return sum(1 for x in kept if x.strip() and not x.startswith("#"))
 
 
-def run(data: Path, out: Path, seed: int, extra: list[str]) -> dict:
+def run(data: Path, out: Path, seed: int, extra: list[str], reuse: bool = False) -> dict:
+    if reuse and (out / "run.json").is_file() and \
+            json.loads((out / "run.json").read_text()).get("status") == "finished":
+        return json.loads((out / "metrics.json").read_text())
     cmd = [sys.executable, "-m", "neslam.cli", "run", str(data), "--out", str(out), "--overwrite",
            "--seed", str(seed), *extra]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
@@ -60,6 +63,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--out", type=Path, default=Path("runs/dropped_frames"))
     ap.add_argument("--set", action="append", default=[], help="config overrides")
+    ap.add_argument("--reuse", action="store_true",
+                    help="keep the finished runs already under --out (delete one to redo it)")
     a = ap.parse_args(argv)
     extra = [x for s in a.set for x in ("--set", s)] + ["--resolution", a.resolution]
     thinned = a.out / f"{a.data.name}_drop{a.drop}"
@@ -68,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     for name, data in (("full", a.data), (f"every {a.drop}th dropped", thinned)):
         ates = []
         for s in a.seeds:
-            m = run(data, a.out / name.replace(" ", "_") / f"seed{s}", s, extra)
+            m = run(data, a.out / name.replace(" ", "_") / f"seed{s}", s, extra, a.reuse)
             ates.append(m["trajectory"]["ate_rmse_cm"])
             print(f"{name} seed {s}: ATE {ates[-1]:.2f} cm, {m['timing']['frames']} frames",
                   flush=True)

@@ -40,8 +40,16 @@ def add_module_commands(sub, table: dict[str, tuple[str, str]], main_key: str) -
                 continue
             raise
         p = sub.add_parser(name, help=help_, description=help_)
+        add_verbosity(p, argparse.SUPPRESS)  # after the command too, without resetting it
         mod.add_arguments(p)
         p.set_defaults(**{main_key: mod.main})
+
+
+def add_verbosity(p: argparse.ArgumentParser, default) -> None:
+    p.add_argument("-v", "--verbose", action="count", default=default,
+                   help="more messages on stderr (-v notes, -vv debug)")
+    p.add_argument("-q", "--quiet", action="count", default=default,
+                   help="errors only, no progress bars")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,13 +57,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="neslam", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"neslam {__version__}")
+    add_verbosity(parser, 0)
     add_module_commands(parser.add_subparsers(dest="command", required=True), SUBCOMMANDS,
                         "_main")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    from neslam.logs import configure
+
     args = build_parser().parse_args(argv)
+    args.argv = ["neslam", *(sys.argv[1:] if argv is None else argv)]  # for run logs
+    configure(args.verbose - args.quiet)
     try:
         return int(args._main(args) or 0)
     except NeslamError as e:

@@ -31,7 +31,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "onto the ground truth")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="baseline option, e.g. --set mode=keyframe (repeatable)")
-    p.add_argument("--quiet", action="store_true")
 
 
 def parse_sets(items: list[str]) -> dict:
@@ -87,7 +86,7 @@ def main(args) -> int:
     dataset = open_dataset(args.data, resolution=parse_resolution(args.resolution),
                            stride=args.stride, max_frames=args.max_frames)
     out = Path(args.out)
-    progress = not args.quiet
+    progress = not getattr(args, "quiet", 0)
     stats: dict = {"method": args.name, "data": str(args.data), "frames": len(dataset)}
     if args.name == "tsdf":
         from neslam.baselines.tsdf import TSDFConfig, fuse_dataset, write_mesh_ply

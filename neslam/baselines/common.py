@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from neslam.data.frame import RGBDDataset, RGBDFrame
 from neslam.data.trajectory import write_tum_trajectory
@@ -20,6 +19,7 @@ from neslam.errors import DataError
 from neslam.geometry import orthonormalize as _orthonormalize
 from neslam.geometry import pose_distance, pose_inverse, se3_exp, se3_log
 from neslam.io_utils import write_json_atomic
+from neslam.logs import progress_bar
 
 
 @dataclass
@@ -128,7 +128,7 @@ def run_tracker(tracker, dataset: RGBDDataset, name: str, progress: bool = True)
     if len(dataset) == 0:
         raise DataError("dataset has no frames", getattr(dataset, "root", None))
     poses, lost, times, stamps = [], [], [], []
-    for frame in tqdm(dataset, desc=name, disable=not progress, leave=False):
+    for frame in progress_bar(dataset, desc=name, disable=not progress, leave=False):
         t0 = time.perf_counter()
         T, ok = tracker.track(frame)
         times.append(time.perf_counter() - t0)

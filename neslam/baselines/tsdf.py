@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from neslam.data.frame import RGBDDataset
 from neslam.errors import ConfigError, DataError, ShapeError
 from neslam.geometry import Intrinsics, depth_to_world_points, in_frustum, world_to_pixels
 from neslam.io_utils import atomic_write_bytes
+from neslam.logs import progress_bar
 
 
 @dataclass
@@ -147,7 +147,7 @@ def fuse_dataset(dataset: RGBDDataset, poses: np.ndarray, cfg: TSDFConfig | None
     if bounds is None:
         bounds = bounds_from_depth(dataset, poses, cfg)
     vol = TSDFVolume(bounds, cfg)
-    for i in tqdm(range(len(dataset)), desc="tsdf", disable=not progress, leave=False):
+    for i in progress_bar(range(len(dataset)), desc="tsdf", disable=not progress, leave=False):
         if np.isfinite(poses[i]).all():
             f = dataset[i]
             vol.integrate(f.depth, f.intrinsics, poses[i], f.color)

@@ -14,7 +14,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", nargs="*", help="only these method names")
     p.add_argument("--repeats", type=int, help="timing repeats per row (overrides the config)")
     p.add_argument("--device", help="device for the neural system (cpu, cuda)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--workers", type=int, default=0, metavar="N",
                    help="run each (dataset, method, seed) as a task on a local Dask cluster of "
                         "N one-thread worker processes (default 0: serially in this process; "
@@ -25,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args) -> int:
+    quiet = getattr(args, "quiet", 0)  # neslam -q / the command's own -q
     from neslam.bench.config import load_bench_config
     from neslam.bench.report import markdown_table, write_report
     from neslam.bench.suite import run_suite
@@ -49,10 +49,10 @@ def main(args) -> int:
         from neslam.bench.distributed import run_suite_distributed
 
         result = run_suite_distributed(cfg, args.out, workers=args.workers,
-                                       scheduler=args.scheduler, progress=not args.quiet,
+                                       scheduler=args.scheduler, progress=not quiet,
                                        only_datasets=args.datasets, only_methods=args.methods)
     else:
-        result = run_suite(cfg, args.out, progress=not args.quiet,
+        result = run_suite(cfg, args.out, progress=not quiet,
                            only_datasets=args.datasets, only_methods=args.methods)
     paths = write_report(result, Path(args.out))
     print(markdown_table(result["rows"]))

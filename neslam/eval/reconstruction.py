@@ -19,11 +19,11 @@ import numpy as np
 import torch
 import trimesh
 from scipy.spatial import cKDTree
-from tqdm import tqdm
 
 from neslam.errors import DataError, ShapeError
 from neslam.geometry import Intrinsics, in_frustum, world_to_pixels
 from neslam.geometry.raycast import render_mesh_depth
+from neslam.logs import progress_bar
 
 
 def load_mesh(path: str | Path) -> trimesh.Trimesh:
@@ -92,7 +92,7 @@ def visible_mask(points: np.ndarray, poses: np.ndarray, intrinsics: Intrinsics,
     K = cam.matrix_tensor(dtype=torch.float64)
     pts = torch.as_tensor(np.asarray(points, dtype=np.float64))[None]
     seen = np.zeros(len(points), dtype=bool)
-    for f in tqdm(np.flatnonzero(good), desc="cull GT", leave=False):
+    for f in progress_bar(np.flatnonzero(good), desc="cull GT", leave=False):
         T = torch.from_numpy(poses[f])
         D = depths[f] if depths is not None else render_mesh_depth(mesh, poses[f], cam)
         uv, z = world_to_pixels(pts, K, T)

@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from neslam.errors import ConfigError
 from neslam.field.analytic import random_room, training_samples
 from neslam.field.config import FieldConfig
 from neslam.field.decoders import build_geometry_decoders
 from neslam.field.field import NeuralField, default_weights_path
+from neslam.logs import progress_bar
 
 NEAR_SURFACE = 0.05  # metres: the band the fitting error is reported on
 
@@ -77,7 +77,7 @@ def fit(fields, rooms, iters: int, batch: int, lr_grid: float, decoders=None, lr
         opt, [int(iters * 0.6), int(iters * 0.85)], gamma=0.3)
     gen = torch.Generator().manual_seed(seed)
     history = []
-    for _ in tqdm(range(iters), desc=desc, leave=False, file=sys.stderr):
+    for _ in progress_bar(range(iters), desc=desc, leave=False, file=sys.stderr):
         opt.zero_grad(set_to_none=True)
         loss = 0.0
         for f, r in zip(fields, rooms):

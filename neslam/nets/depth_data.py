@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from neslam.errors import DataError, ShapeError
+from neslam.logs import progress_bar
 
 # training and held-out scenes never share a seed
 TRAIN_SEED0, VAL_SEED0 = 100, 900
@@ -64,7 +64,7 @@ def load_bank(seeds, n_views: int, width: int = 320, height: int = 240,
               cache_dir: str | Path | None = None, progress: bool = True) -> FrameBank:
     """Frames of every scene seed, rendered once and cached as ``cache_dir/s{seed}_...npz``."""
     colors, depths, tags = [], [], []
-    for seed in tqdm(list(seeds), desc="render scenes", unit="scene", disable=not progress):
+    for seed in progress_bar(list(seeds), desc="render scenes", unit="scene", disable=not progress):
         cached = None
         if cache_dir is not None:
             cached = Path(cache_dir) / f"s{seed}_v{n_views}_{width}x{height}.npz"

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from neslam.errors import ConfigError, DataError
 from neslam.geometry import warp_homography
+from neslam.logs import progress_bar
 from neslam.nets.homographies import (
     homographic_adaptation,
     inside_image,
@@ -87,7 +87,7 @@ def train_magicpoint(net, iters, batch, size, lr, rng, log) -> list[float]:
     gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
     net.train()
     losses = []
-    for _ in tqdm(range(iters), desc="magicpoint", unit="step", mininterval=5):
+    for _ in progress_bar(range(iters), desc="magicpoint", unit="step", mininterval=5):
         img, kmap = sample_batch(rng, batch, *size)
         labels = keypoint_map_to_labels(kmap, gen)
         loss = detector_loss(net(img)["logits"], labels)
@@ -129,7 +129,7 @@ def load_training_frames(args) -> list[np.ndarray]:
             render = Renderer(room, intr)
             poses = camera_path(args.synth_frames * 3, np.random.default_rng([args.synth_seed, 1]),
                                 room.room_min, room.room_max)[::3]
-            for T in tqdm(poses, desc="render rooms", unit="frame", mininterval=5):
+            for T in progress_bar(poses, desc="render rooms", unit="frame", mininterval=5):
                 frames.append(to_gray(render(T)["color"])[0, 0].numpy())
     if not frames:
         raise DataError("no training frames for stage 2 (no TUM rgb/ and no synthetic rooms)",
@@ -145,7 +145,7 @@ def pseudo_labels(net, frames, n_h, rng, k=120, threshold=0.003) -> list[np.ndar
     count is capped instead.
     """
     out = []
-    for f in tqdm(frames, desc="homographic adaptation", unit="frame", mininterval=5):
+    for f in progress_bar(frames, desc="homographic adaptation", unit="frame", mininterval=5):
         heat = homographic_adaptation(net, torch.from_numpy(f)[None, None], n_h, rng)
         uv, _ = topk_keypoints(heat, k=k, threshold=threshold, nms_radius=4, border=4)[0]
         out.append(uv.numpy())
@@ -172,7 +172,7 @@ def finetune(net, frames, labels, args, rng, log) -> list[float]:
     gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
     net.train()
     losses = []
-    for _ in tqdm(range(args.stage2_iters), desc="finetune", unit="step", mininterval=5):
+    for _ in progress_bar(range(args.stage2_iters), desc="finetune", unit="step", mininterval=5):
         A, MA, MB, Hs = [], [], [], []
         for _ in range(args.stage2_batch):
             i = int(rng.integers(len(frames)))

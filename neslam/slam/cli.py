@@ -90,6 +90,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else (
         Path("runs") / "slam" / f"{Path(args.data).resolve().name}-{stamp}")
     slam = NeSLAM(cfg)  # checks the device before anything is written
+    slam.command = getattr(args, "argv", None)
     print(f"neslam run: {len(dataset)} frames of {args.data} ({kind}), config "
           f"{path or 'defaults'}, out {out}")
     try:
@@ -126,6 +127,7 @@ def _resume(args: argparse.Namespace) -> int:
     dataset = open_dataset(ds["root"], resolution=tuple(res) if res else None,
                            stride=ds.get("stride") or 1, max_frames=ds.get("max_frames"))
     slam = NeSLAM(load_config(root / "config.yaml"))
+    slam.command = getattr(args, "argv", None)
     print(f"neslam run: resuming {root} at frame {info.get('frames_done', 0)} of "
           f"{len(dataset)} ({ds['root']})")
     try:

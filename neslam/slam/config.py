@@ -557,10 +557,14 @@ def parse_override(item: str) -> tuple[str, object]:
     return key, value
 
 
+def config_to_yaml(cfg: SLAMConfig) -> str:
+    return yaml.safe_dump(cfg.to_dict(), sort_keys=False)
+
+
 def save_config(cfg: SLAMConfig, path: str | Path) -> None:
     from neslam.io_utils import atomic_write_text
 
-    atomic_write_text(path, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+    atomic_write_text(path, config_to_yaml(cfg))
 
 
 # --- helpers -------------------------------------------------------------------------------------

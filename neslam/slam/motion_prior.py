@@ -45,7 +45,10 @@ class OdometryPrior:
         # the OpenCV odometry object does not pickle (checkpoints); it is remade on first use
         return {**self.__dict__, "odom": None, "K": None}
 
-    def guess(self, frame: RGBDFrame, cv_guess: torch.Tensor) -> tuple[torch.Tensor, bool]:
+    def guess(self, frame: RGBDFrame, cv_guess: torch.Tensor,
+              predict: bool = False) -> tuple[torch.Tensor, bool]:
+        """``predict``: start the odometry from ``cv_guess`` (the previous frame is splatted
+        into the predicted view), for motions too large for one step of it."""
         from neslam.baselines.dense_odometry import make_odometry, relative_transform
 
         if self.prev is None:
@@ -55,7 +58,10 @@ class OdometryPrior:
             self.odom, self.K = make_odometry(self.odom_cfg, K), K
         prev_frame, prev_pose = self.prev
         t0 = time.perf_counter()
-        rel = relative_transform(self.odom, prev_frame, frame)  # prev camera -> this camera
+        start = None
+        if predict:
+            start = np.linalg.inv(cv_guess.detach().double().cpu().numpy()) @ prev_pose
+        rel = relative_transform(self.odom, prev_frame, frame, start)  # prev -> this camera
         self.seconds += time.perf_counter() - t0
         if rel is None:
             self.failures.append(frame.index)

@@ -17,7 +17,8 @@ Layout of ``OUT``::
     priors/            XXXXXX_{depth,std,depth16}.png: the depth prior (D, S) of those
                        frames (raw depth + sensor S, or the completion net's output)
     metrics.json       when ground truth exists (see :func:`compute_metrics`)
-    log.txt            tracking failures, skipped frames, timings
+    log.txt            the command, machine, package versions and config, then every note
+                       (tracking failures, skipped frames) and warning of the run
     keypoint_net_refined.pt   keypoint mode: the detector after online refinement
 
 Every file but the growing trajectory.txt is written to a temporary name first and moved into
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 import shutil
@@ -43,6 +45,8 @@ from neslam.errors import OutputError
 from neslam.io_utils import atomic_write_bytes, atomic_write_text
 from neslam.slam.threads import thread_count, thread_map
 from neslam.viz import colorize, encode_png
+
+log = logging.getLogger("neslam.slam")
 
 
 def _json_safe(x):
@@ -104,7 +108,6 @@ class RunFolder:
         self.root.mkdir(parents=True, exist_ok=True)
         self.renders = self.root / "renders"
         self.priors = self.root / "priors"  # the depth prior (D, S) of the rendered frames
-        self._log_lines: list[str] = []
         self._traj = None  # trajectory.txt open for appending during the frame loop
 
     @property
@@ -219,9 +222,9 @@ class RunFolder:
     def write_metrics(self, metrics: dict) -> None:
         atomic_write_text(self.metrics_path, json.dumps(_json_safe(metrics), indent=2) + "\n")
 
-    def log(self, line: str) -> None:
-        self._log_lines.append(line)
-        atomic_write_text(self.root / "log.txt", "\n".join(self._log_lines) + "\n")
+    @property
+    def log_path(self) -> Path:
+        return self.root / "log.txt"
 
 
 # --- metrics -------------------------------------------------------------------------------
@@ -575,6 +578,8 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
                               "refinements": len(kp.refinements)})
         except Exception as e:  # noqa: BLE001
             metrics["errors"]["keypoint_net"] = f"{type(e).__name__}: {e}"
+    if getattr(slam, "_resumed_at", None) is not None:
+        metrics["resumed_at"] = slam._resumed_at  # the timings are of the resumed part
     metrics["timing"] = slam.timings(wall)
     metrics["timing"]["finish_threads"] = thread_count(cfg.output.threads)
     metrics["timing"]["finish_s"] = time.perf_counter() - t0
@@ -593,5 +598,5 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         metrics["timing"]["process_s_per_frame"] = proc / max(len(st.poses), 1)
     out.write_metrics(metrics)
     for name, err in metrics["errors"].items():
-        out.log(f"WARNING {name}: {err}")
+        log.warning(f"{name}: {err}")
     return metrics

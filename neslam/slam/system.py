@@ -33,7 +33,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from neslam import __version__
 from neslam.data.frame import RGBDDataset, RGBDFrame
@@ -46,13 +45,21 @@ from neslam.errors import (
     RunInterrupted,
     ShapeError,
 )
+from neslam.logs import environment, progress_bar, run_log
 from neslam.slam.checkpoint import restore
 from neslam.slam.config import SLAMConfig
 from neslam.slam.keyframes import Keyframe, frame_points, is_keyframe, select_window
 from neslam.slam.mapper import Mapper
 from neslam.slam.outputs import RUN_FILE, RunFolder, prepare_folder
 from neslam.slam.priors import DepthPrior, PixelSelector, RandomPixelSelector, prior_from_config
-from neslam.slam.tracker import Tracker, TrackTarget, constant_velocity, orthonormalize
+from neslam.slam.tracker import (
+    GAP_RATIO,
+    Tracker,
+    TrackTarget,
+    constant_velocity,
+    interval_ratio,
+    orthonormalize,
+)
 
 log = logging.getLogger("neslam.slam")
 
@@ -87,14 +94,21 @@ def dataset_kind(dataset: RGBDDataset) -> str:
 def dataset_info(dataset: RGBDDataset) -> dict:
     """What a run folder records of its frames, to reopen them (``--resume``) and to tell
     other frames apart."""
-    stamps = dataset.timestamps()
+    try:
+        stamps = np.asarray(dataset.timestamps(), dtype=np.float64)
+    except NotImplementedError:  # a user's dataset without timestamps: told apart by length
+        stamps = np.full(1, np.nan)
     root = getattr(dataset, "root", None)
     return {"root": str(Path(root).resolve()) if root is not None else None,
             "type": type(dataset).__name__, "frames": len(dataset),
             "resolution": list(getattr(dataset, "resolution", None) or []) or None,
             "stride": getattr(dataset, "stride", 1),
             "max_frames": getattr(dataset, "max_frames", None),
-            "first_stamp": round(float(stamps[0]), 6), "last_stamp": round(float(stamps[-1]), 6)}
+            "first_stamp": _stamp(stamps[0]), "last_stamp": _stamp(stamps[-1])}
+
+
+def _stamp(t: float) -> float | None:
+    return round(float(t), 6) if np.isfinite(t) else None
 
 
 def check_device(name: str) -> None:
@@ -177,6 +191,7 @@ class NeSLAM:
         self.stage_s: dict[str, float] = {}  # seconds per stage of the frame loop
         self._stop_signal: str | None = None  # set by Ctrl-C / SIGTERM during run()
         self._worker_error: list = []
+        self.command: list[str] | None = None  # what started the run, for run.json / log.txt
 
     # --- set-up ------------------------------------------------------------------------------
     def _make_field(self, points_w: torch.Tensor, pose: torch.Tensor):
@@ -196,7 +211,7 @@ class NeSLAM:
             field_.load_pretrained_decoders(self.cfg.decoder_weights or None)
         except DataError as e:
             # Untrained frozen decoders would map nothing: learn them online instead.
-            self._note(f"WARNING {e}; geometry decoders are trained online instead")
+            log.warning(f"{e}; geometry decoders are trained online instead")
             for p in field_.geometry_decoder_parameters():
                 p.requires_grad_(True)
         field_ = field_.to(self.device)
@@ -214,9 +229,7 @@ class NeSLAM:
             self.stage_s[name] = self.stage_s.get(name, 0.0) + time.perf_counter() - t
 
     def _note(self, line: str) -> None:
-        log.info(line)
-        if self.out is not None:
-            self.out.log(line)
+        log.info(line)  # into log.txt during a run (neslam.logs.run_log); stderr with -v
 
     def _prepare(self, frame: RGBDFrame, pose: torch.Tensor) -> Keyframe:
         D, S = self.depth_prior(frame)
@@ -345,14 +358,26 @@ class NeSLAM:
             self.out.write_config(cfg)
         self._init_run_state()
         start = restore(self, ckpt) if ckpt is not None else 0
+        self._resumed_at = start if resume else None
         self._next_frame, self._at_boundary = start, True
         self.out.begin_trajectory(self.state.stamps, self._pose_array())
         self.out.write_status(status="running", pid=os.getpid(), host=socket.gethostname(),
                               frames=len(dataset), frames_done=start, dataset=self._dataset,
-                              command=sys.argv, version=__version__,
+                              command=self.command or sys.argv, version=__version__,
                               **({"resumed_at": start} if resume else {"started": _now()}))
-        if resume:
-            self._note(f"resumed at frame {start} of {len(dataset)}")
+        with run_log(self.out.log_path, self._log_header(dataset, start, resume)):
+            return self._run_frames(dataset, gt, start)
+
+    def _log_header(self, dataset: RGBDDataset, start: int, resume: bool) -> list[str]:
+        from neslam.slam.config import config_to_yaml
+
+        return [f"command: {' '.join(self.command or sys.argv)}",
+                f"{'resumed at frame ' + str(start) if resume else 'started'}: {len(dataset)} "
+                f"frames of {self._dataset['root']} ({self._dataset['type']})",
+                *environment(), f"device: {self.cfg.device}, mode: {self.cfg.mode}",
+                "config:", *("  " + x for x in config_to_yaml(self.cfg).splitlines())]
+
+    def _run_frames(self, dataset: RGBDDataset, gt: np.ndarray, start: int) -> dict:
         t_start = time.perf_counter()
         cpu_start = time.process_time()  # every thread's CPU time: the cores the loop used
         try:
@@ -365,8 +390,12 @@ class NeSLAM:
         self._apply_refined()
         wall = time.perf_counter() - t_start
         self._write_trajectory()
-        self._checkpoint()  # the finished map: for `neslam render` / `neslam mesh`
-        summary = self._finish(dataset, gt, wall)
+        try:
+            self._checkpoint()  # the finished map: for `neslam render` / `neslam mesh`
+            summary = self._finish(dataset, gt, wall)
+        except BaseException as e:
+            self.out.write_status(status="failed", error=f"finish: {type(e).__name__}: {e}")
+            raise
         self.out.write_status(status="finished", frames_done=len(dataset), finished=_now())
         return summary
 
@@ -521,8 +550,8 @@ class NeSLAM:
         jobs: queue.Queue = queue.Queue()
         worker_error = self._worker_error
         worker = None
-        bar = tqdm(range(start, len(dataset)), desc="neslam run", unit="frame",
-                   dynamic_ncols=True, initial=start, total=len(dataset))
+        bar = progress_bar(range(start, len(dataset)), desc="neslam run", unit="frame",
+                           dynamic_ncols=True, initial=start, total=len(dataset))
         try:
             for i in bar:
                 if self._stop_signal:
@@ -568,12 +597,16 @@ class NeSLAM:
             self.mapper = Mapper(self.field, cfg, cfg.seed)
             self._track_field = self.field
         elif st.poses and not cfg.mapping_only:
+            ratio = interval_ratio([*st.stamps[-2:], float(frame.timestamp)])
             guess = constant_velocity(st.poses[-1], st.poses[-2] if len(st.poses) > 1
-                                      else None)
+                                      else None, ratio)
             ok = False
             if self.odometry is not None:
                 with self._stage("odometry"):
-                    guess, ok = self.odometry.guess(frame, guess)
+                    # after dropped frames the motion is larger than OpenCV's odometry takes
+                    # in one step: it starts from the guess (per-step error 0.99 -> 0.57 cm
+                    # on the gaps of tum_fr1_rpy_200 with every 10th frame removed)
+                    guess, ok = self.odometry.guess(frame, guess, predict=ratio >= GAP_RATIO)
                 if not ok:  # the previous frame is always remembered here
                     self._note(f"frame {frame.index}: RGB-D odometry failed or jumped; "
                                f"constant-velocity guess used")

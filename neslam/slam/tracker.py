@@ -36,6 +36,7 @@ from neslam.geometry import (
     pose_inverse,
     project,
     se3_exp,
+    se3_log,
 )
 from neslam.render import render_rays, sample_along_rays
 from neslam.render.losses import color_l1, uncertainty_depth_loss
@@ -75,11 +76,30 @@ class KeypointTerm:
     cur_desc: torch.Tensor
 
 
-def constant_velocity(T_prev: torch.Tensor, T_prev2: torch.Tensor | None) -> torch.Tensor:
-    """Pose guess ``(4, 4)``: repeat the last relative motion, ``T_prev (T_prev2^-1 T_prev)``."""
+GAP_RATIO = 1.5  # a frame interval this much longer (or shorter) than the last: dropped frames
+
+
+def constant_velocity(T_prev: torch.Tensor, T_prev2: torch.Tensor | None,
+                      dt_ratio: float = 1.0) -> torch.Tensor:
+    """Pose guess ``(4, 4)``: repeat the last relative motion, ``T_prev (T_prev2^-1 T_prev)``.
+
+    ``dt_ratio`` is this frame's interval over the last one; where it departs from 1 by
+    :data:`GAP_RATIO` (frames were dropped before this one, or before the last) the motion is
+    scaled by it on SE(3), so the guess keeps the camera's velocity, not its step.
+    """
     if T_prev2 is None:
         return T_prev.clone()
-    return orthonormalize(T_prev @ (pose_inverse(T_prev2) @ T_prev))
+    rel = pose_inverse(T_prev2) @ T_prev
+    if not 1 / GAP_RATIO < dt_ratio < GAP_RATIO:
+        rel = se3_exp(float(dt_ratio) * se3_log(rel[None]))[0]
+    return orthonormalize(T_prev @ rel)
+
+
+def interval_ratio(stamps: list) -> float:
+    """``(t_k - t_k-1) / (t_k-1 - t_k-2)`` of the last three timestamps (1 where undefined)."""
+    if len(stamps) < 3 or not stamps[-2] - stamps[-3] > 0 or not stamps[-1] - stamps[-2] > 0:
+        return 1.0
+    return (stamps[-1] - stamps[-2]) / (stamps[-2] - stamps[-3])
 
 
 def is_jump(T_a: torch.Tensor, T_b: torch.Tensor, max_translation: float,

@@ -440,3 +440,20 @@ def test_non_finite_batches_are_skipped_and_counted(fitted, monkeypatch):
     assert parts["skipped_nonfinite"] == 4 and not parts["rolled_back"]
     for k, v in field.state_dict().items():
         torch.testing.assert_close(v, before[k], rtol=0, atol=0)
+
+
+def test_constant_velocity_scales_the_motion_across_dropped_frames():
+    from neslam.slam.tracker import interval_ratio
+
+    a = torch.eye(4, dtype=torch.float64)
+    b = perturb_pose(a, [0.02, 0.01, 0.0, 0.03, 0.0, 0.01])
+    # twice the interval: the last motion twice (a constant twist), not once
+    torch.testing.assert_close(constant_velocity(b, a, 2.0),
+                               constant_velocity(constant_velocity(b, a), b))
+    # half the interval (the frame after a gap): half the motion, composed twice is once
+    half = constant_velocity(b, a, 0.5)
+    torch.testing.assert_close(constant_velocity(half, b), constant_velocity(b, a))
+    # ordinary jitter of the frame rate leaves the guess exactly as it was
+    assert torch.equal(constant_velocity(b, a, 1.3), constant_velocity(b, a))
+    assert interval_ratio([0.0, 0.033, 0.099]) == pytest.approx(2.0)
+    assert interval_ratio([0.0, 0.0, 0.1]) == 1.0 and interval_ratio([0.1, 0.2]) == 1.0

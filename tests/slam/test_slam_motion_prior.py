@@ -6,7 +6,7 @@ import torch
 
 from neslam.data.detect import open_dataset
 from neslam.errors import ConfigError
-from neslam.geometry import pose_distance
+from neslam.geometry import pose_distance, pose_inverse, se3_exp, se3_log
 from neslam.slam.config import SLAMConfig
 from neslam.slam.motion_prior import OdometryPrior
 
@@ -102,3 +102,26 @@ def test_odometry_on_all_pixels_is_closer_to_the_truth_than_on_opencvs_sample(tm
 def test_odometry_prior_refuses_a_point_share_outside_0_1_when_built():
     with pytest.raises(ConfigError, match="max_points_part"):
         OdometryPrior(0.15, 15.0, points=0.0)
+
+
+def test_a_predicted_start_takes_motions_too_large_for_one_odometry_step():
+    from tests.conftest import tum_rpy_root
+
+    root = tum_rpy_root()
+    if not (root / "rgb.txt").is_file():
+        pytest.skip(f"TUM fr1/rpy sample not found at {root}")
+    ds = open_dataset(root, resolution=(320, 240))
+    gt = ds.gt_poses()
+    i, j = 60, 64  # four frames of fast rotation: 8.6 degrees apart
+    T_prev, T_cur = torch.from_numpy(gt[i]), torch.from_numpy(gt[j])
+    # a prediction a fifth of the motion off, as a constant-velocity guess would be
+    start = T_prev @ se3_exp(0.8 * se3_log((pose_inverse(T_prev) @ T_cur)[None]))[0]
+    res = {}
+    for predict in (False, True):
+        prior = OdometryPrior(0.15, 15.0)
+        prior.remember(ds[i], T_prev)
+        guess, ok = prior.guess(ds[j], start, predict=predict)
+        res[predict] = (ok, pose_distance(T_cur, guess)[1])
+    assert pose_distance(T_cur, T_prev)[1] > 6.0
+    assert res[True][0] and res[True][1] < 1.0
+    assert not res[False][0] or res[False][1] > 2 * res[True][1]

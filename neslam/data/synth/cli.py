@@ -22,16 +22,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace a non-empty OUT")
     parser.add_argument("--no-photos", action="store_true",
                         help="procedural textures only (ignore the TUM sample photos)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
+    quiet = getattr(args, "quiet", 0)  # neslam -q / the command's own -q
     from neslam.data.synth.generator import generate
 
     out = generate(args.out, n_frames=args.frames, width=args.width, height=args.height,
                    seed=args.seed, noise=args.noise, scene=args.scene,
                    noise_scale=args.noise_scale, overwrite=args.overwrite,
-                   photo_dir=None if args.no_photos else "auto", progress=not args.quiet)
+                   photo_dir=None if args.no_photos else "auto", progress=not quiet)
     meta = json.loads((out / "meta.json").read_text())
     t = meta["timings"]
     print(f"wrote {meta['n_frames']} frames {meta['width']}x{meta['height']} to {out} "

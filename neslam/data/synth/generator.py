@@ -7,7 +7,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from neslam.data.synth.camera_path import camera_path
 from neslam.data.synth.noise import add_depth_noise, noise_params
@@ -26,6 +25,7 @@ from neslam.data.synth.writer import (
 from neslam.data.trajectory import write_tum_trajectory
 from neslam.errors import ConfigError
 from neslam.geometry import preset
+from neslam.logs import progress_bar
 
 FPS = 30.0
 TIME_OFFSET = 1_600_000_000.0  # a plausible Unix time, like the TUM stamps
@@ -88,7 +88,7 @@ def generate(out_dir, n_frames: int = 100, width: int = 320, height: int = 240, 
     with atomic_folder(out_dir, overwrite) as tmp:
         for sub in ("rgb", "depth", "depth_clean"):
             (tmp / sub).mkdir()
-        for i in tqdm(range(n_frames), desc="synth", unit="frame", disable=not progress):
+        for i in progress_bar(range(n_frames), desc="synth", unit="frame", disable=not progress):
             t = time.perf_counter()
             r = render(poses[i])
             t1 = time.perf_counter()
