@@ -80,5 +80,7 @@ def main(args: argparse.Namespace) -> int:
         metrics = _run_odometry(dataset, run_dir)
 
     print(json.dumps(_headline(metrics), indent=2, default=float))
-    print(f"outputs (trajectory, mesh, renders, metrics.json) in {run_dir}")
+    what = ("trajectory, mesh, renders, metrics.json" if args.method == "neslam"
+            else "trajectory, metrics.json")
+    print(f"outputs ({what}) in {run_dir}")
     return 0

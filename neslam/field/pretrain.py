@@ -194,7 +194,8 @@ def train(args) -> dict:
 
 def add_arguments(parser) -> None:
     parser.add_argument("--out", type=Path, default=None,
-                        help="weight file (default: the shipped neslam/weights/ file)")
+                        help="weight file (default runs/train/<name>.pt; name the shipped "
+                             "neslam/weights/ file to replace it)")
     parser.add_argument("--scenes", type=int, default=6, help="training rooms")
     parser.add_argument("--iters", type=int, default=800)
     parser.add_argument("--batch", type=int, default=2048, help="points per room per step")
@@ -218,7 +219,8 @@ def main(args) -> int:
             raise ConfigError(name, f"must be >= 1, got {getattr(args, name)}")
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    out = args.out or default_weights_path(FieldConfig(sdf=not args.occupancy))
+    out = args.out or Path("runs/train") / default_weights_path(
+        FieldConfig(sdf=not args.occupancy)).name
     blob = train(args)
     save_atomic(blob, out)
     keys = ("train_seconds", "heldout_seconds", "train", "heldout", "heldout_random_decoders")

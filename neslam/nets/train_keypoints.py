@@ -41,7 +41,8 @@ from neslam.nets.synthetic_shapes import points_to_map, sample_batch
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     a = parser.add_argument
-    a("--out", type=Path, default=WEIGHTS, help="weights file to write")
+    a("--out", type=Path, default=Path("runs/train/keypoint_net.pt"),
+      help=f"weights file to write (the shipped one is {WEIGHTS}: name it to replace it)")
     a("--seed", type=int, default=0)
     a("--threads", type=int, default=1,
       help="1 is fastest on a shared CPU: more threads spin against other processes")
@@ -53,7 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--stage2-batch", type=int, default=4, help="image pairs per step")
     a("--crop", type=int, nargs=2, default=(96, 128), metavar=("H", "W"))
     a("--frame-size", type=int, nargs=2, default=(120, 160), metavar=("H", "W"))
-    a("--tum", type=Path, default=Path("/work/shared/data/tum_fr1_rpy_200"))
+    a("--tum", type=Path, default=None,
+      help="a TUM sequence whose frames join stage 2 (the shipped net: tum_fr1_rpy_200)")
     a("--tum-train", type=int, default=140, help="TUM frames [0, N) used for training")
     a("--tum-step", type=int, default=4)
     a("--synth-frames", type=int, default=25, help="synthetic-room training frames (0 = none)")
@@ -109,8 +111,12 @@ def load_training_frames(args) -> list[np.ndarray]:
 
     H, W = args.frame_size
     frames = []
-    rgb = args.tum / "rgb"
-    if rgb.is_dir():
+    rgb = None
+    if args.tum is not None:
+        rgb = Path(args.tum) / "rgb"
+        if not rgb.is_dir():
+            raise DataError("no rgb/ folder: not a TUM sequence", args.tum)
+    if rgb is not None:
         files = sorted(rgb.glob("*.png"))[: args.tum_train: args.tum_step]
         for f in files:
             c = cv2.resize(read_color(f), (W, H), interpolation=cv2.INTER_AREA)
@@ -124,7 +130,7 @@ def load_training_frames(args) -> list[np.ndarray]:
         except ImportError as e:  # synthetic rooms not part of this build
             print(f"train keypoints: no synthetic rooms ({e}); TUM frames only")
         else:
-            room = build_room(args.synth_seed, args.tum / "rgb" if rgb.is_dir() else None)
+            room = build_room(args.synth_seed, rgb)
             intr = preset("tum_fr1").without_distortion().resize(W, H)
             render = Renderer(room, intr)
             poses = camera_path(args.synth_frames * 3, np.random.default_rng([args.synth_seed, 1]),

@@ -472,7 +472,7 @@ class NeSLAM:
             for s, h in old.items():
                 signal.signal(s, h)
 
-    def _checkpoint(self) -> None:
+    def _checkpoint(self) -> bool:
         """checkpoint.pt of the state before frame ``_next_frame`` (parallel mode: once the
         mapper has finished every queued job, so that nothing moves while it is saved)."""
         from neslam.slam.checkpoint import checkpoint_path, save_checkpoint
@@ -481,7 +481,7 @@ class NeSLAM:
             while self.state.mapped < self.state.queued and not self._worker_error:
                 self._cond.wait(timeout=1.0)
         if self._worker_error:
-            return
+            return False
         t = time.perf_counter()
         nbytes = save_checkpoint(self, checkpoint_path(self.out.root), self._next_frame,
                                  self._dataset)
@@ -491,6 +491,7 @@ class NeSLAM:
         self.out.write_status(frames_done=self._next_frame,
                               checkpoint={"next_frame": self._next_frame, "time": _now(),
                                           "mb": round(nbytes / 2**20, 1)})
+        return True
 
     def _maybe_checkpoint(self, n: int) -> None:
         o = self.cfg.output
@@ -515,9 +516,8 @@ class NeSLAM:
         status = "interrupted" if interrupted else "failed"
         saved = False
         try:
-            if self._at_boundary and self._next_frame > 0 and not self._worker_error:
-                self._checkpoint()
-                saved = True
+            if self._at_boundary and self._next_frame > 0:
+                saved = self._checkpoint()
             self._take_up_refined(None)
             self._apply_refined()
             self._write_trajectory()
@@ -539,6 +539,9 @@ class NeSLAM:
                 f"{len(self.state.poses)} of {len(dataset)} frames; trajectory, metrics"
                 f"{' and checkpoint' if ckpt else ''} saved in {self.out.root}; {where}",
                 getattr(error, "signal_name", "SIGINT")) from None
+        log.warning(f"{len(self.state.poses)} frames kept in {self.out.root}; "
+                    + (f"after fixing the fault, continue with: neslam run --resume "
+                       f"{self.out.root}" if ckpt else "no checkpoint was saved yet"))
         raise error
 
     def _pose_array(self) -> np.ndarray:
