@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("neslam.slam.cli", "run neural SLAM on an RGB-D sequence"),
     "render": ("neslam.slam.render_cli", "render colour, depth and uncertainty from a run's map"),
     "mesh": ("neslam.slam.mesh_cli", "extract a run's mesh again (any voxel size)"),
+    "report": ("neslam.slam.report", "write a run folder's report.html (offline, one file)"),
     "train": ("neslam.train_cli", "train a network shipped with neslam"),
 }
 

@@ -10,6 +10,8 @@ import argparse
 import math
 from pathlib import Path
 
+import numpy as np
+
 from neslam.data.trajectory import read_tum_trajectory
 from neslam.errors import ConfigError, DataError
 from neslam.eval.reconstruction import load_mesh, mesh_metrics
@@ -29,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--rpe-delta", type=float, default=1, help="RPE pair spacing")
     t.add_argument("--rpe-unit", choices=("frames", "seconds"), default="frames")
     t.add_argument("--json", type=Path, default=None, help="write the results here")
+    t.add_argument("--plot", type=Path, default=None, metavar="PNG",
+                   help="plot the aligned estimate against GT (top / side views, ATE over "
+                        "time) into this PNG")
     m = sub.add_parser("mesh", help="accuracy / completion of a reconstructed mesh")
     m.add_argument("gt", type=Path, help="ground-truth mesh")
     m.add_argument("rec", type=Path, help="reconstructed mesh")
@@ -88,6 +93,14 @@ def run_traj(args) -> dict:
     except DataError as e:
         raise DataError(f"{e} (against GT {args.gt})", args.est) from None
     res["gt_file"], res["est_file"] = str(args.gt), str(args.est)
+    if getattr(args, "plot", None) is not None:
+        from neslam.eval.plots import write_trajectory_plot
+        from neslam.eval.trajectory import associate
+
+        keep = np.isfinite(gt_p.reshape(len(gt_p), -1)).all(axis=1)
+        i_gt, i_est = associate(gt_t[keep], est_t, args.max_dt)
+        write_trajectory_plot(args.plot, res, gt_p[keep][i_gt], est_p[i_est], est_t[i_est])
+        res["plot"] = str(args.plot)
     return res
 
 

@@ -311,6 +311,7 @@ class OutputConfig:
     render_surface: int = 16
     render_chunk: int = 4096
     mesh: bool = True
+    report: bool = True  # report.html (neslam.slam.report) at the end of the run
     # checkpoint.pt (for --resume, `neslam render` / `neslam mesh`): after every
     # checkpoint_every frames (0 = by time only), after checkpoint_s seconds of work since the
     # last one, and at the end

@@ -17,6 +17,7 @@ Layout of ``OUT``::
     priors/            XXXXXX_{depth,std,depth16}.png: the depth prior (D, S) of those
                        frames (raw depth + sensor S, or the completion net's output)
     metrics.json       when ground truth exists (see :func:`compute_metrics`)
+    report.html        one offline page of all of it (neslam.slam.report); plots/ its PNGs
     log.txt            the command, machine, package versions and config, then every note
                        (tracking failures, skipped frames) and warning of the run
     keypoint_net_refined.pt   keypoint mode: the detector after online refinement
@@ -597,6 +598,14 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         metrics["timing"]["process_s"] = proc
         metrics["timing"]["process_s_per_frame"] = proc / max(len(st.poses), 1)
     out.write_metrics(metrics)
+    if cfg.output.report:
+        from neslam.slam.report import write_report
+
+        try:  # after metrics.json: the report shows them
+            write_report(out.root)
+        except Exception as e:  # noqa: BLE001 - the run's results are written already
+            metrics["errors"]["report"] = f"{type(e).__name__}: {e}"
+            out.write_metrics(metrics)
     for name, err in metrics["errors"].items():
         log.warning(f"{name}: {err}")
     return metrics

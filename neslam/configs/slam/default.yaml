@@ -135,6 +135,7 @@ output:
   render_surface: 16
   render_chunk: 4096
   mesh: true
+  report: true
   checkpoint_every: 0
   checkpoint_s: 300.0
   threads: 0
