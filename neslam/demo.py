@@ -80,7 +80,7 @@ def main(args: argparse.Namespace) -> int:
         metrics = _run_odometry(dataset, run_dir)
 
     print(json.dumps(_headline(metrics), indent=2, default=float))
-    what = ("trajectory, mesh, renders, metrics.json" if args.method == "neslam"
+    what = ("trajectory, mesh, renders, metrics.json, report.html" if args.method == "neslam"
             else "trajectory, metrics.json")
     print(f"outputs ({what}) in {run_dir}")
     return 0
