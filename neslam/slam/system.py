@@ -88,6 +88,9 @@ def dataset_kind(dataset: RGBDDataset) -> str:
     for kind in ("tum", "replica", "scannet"):
         if kind in name:
             return kind
+    log.warning(f"dataset type {type(dataset).__name__} is none neslam knows: the replica "
+                f"preset's settings are used (set dataset=tum|replica|scannet|synthetic, or "
+                f"feed frames to neslam.SLAM with a preset)")
     return "replica"
 
 
@@ -549,36 +552,60 @@ class NeSLAM:
         return torch.stack(st.poses).numpy() if st.poses else np.zeros((0, 4, 4))
 
     def _frames(self, dataset: RGBDDataset, gt: np.ndarray, start: int = 0) -> None:
-        cfg, st = self.cfg, self.state
-        jobs: queue.Queue = queue.Queue()
-        worker_error = self._worker_error
-        worker = None
+        st = self.state
         bar = progress_bar(range(start, len(dataset)), desc="neslam run", unit="frame",
                            dynamic_ncols=True, initial=start, total=len(dataset))
+        self._open_loop()
         try:
             for i in bar:
                 if self._stop_signal:
                     raise RunInterrupted(f"{self._stop_signal} received", self._stop_signal)
                 with self._stage("load"):
                     frame = dataset[i]
-                self._at_boundary = False
-                self._frame(i, frame, gt, jobs)
-                if cfg.mode == "parallel" and worker is None:
-                    worker = threading.Thread(target=self._worker, args=(jobs, worker_error),
-                                              name="neslam-mapper", daemon=True)
-                    worker.start()
-                if worker_error:
-                    raise worker_error[0]
-                self._at_boundary, self._next_frame = True, i + 1
+                self._step(i, frame)
                 self._maybe_checkpoint(len(dataset))
                 bar.set_postfix(kf=len(st.keyframes), fail=len(st.failures))
         finally:
-            if worker is not None:
-                jobs.put(None)
-                worker.join()
+            self._close_loop()
             bar.close()
-        if worker_error:
-            raise worker_error[0]
+
+    # --- the frame loop, one step at a time (the folder runner and neslam.SLAM) ------------
+    def _open_loop(self) -> None:
+        """Before the first :meth:`_step`: the mapping job queue (the mapper thread starts
+        with the first frame in parallel mode)."""
+        self._jobs: queue.Queue = queue.Queue()
+        self._mapper_thread: threading.Thread | None = None
+
+    def _step(self, i: int, frame: RGBDFrame) -> None:
+        """Frame ``i``: track it and schedule its mapping; a mapper fault is raised here."""
+        self._at_boundary = False
+        self._frame(i, frame, None, self._jobs)
+        if self.cfg.mode == "parallel" and self._mapper_thread is None:
+            self._mapper_thread = threading.Thread(
+                target=self._worker, args=(self._jobs, self._worker_error),
+                name="neslam-mapper", daemon=True)
+            self._mapper_thread.start()
+        if self._worker_error:
+            raise self._worker_error[0]
+        self._at_boundary, self._next_frame = True, i + 1
+
+    def _wait_for_mapper(self) -> None:
+        """Until the mapper has finished every queued job (parallel mode), so that the map
+        holds still; re-raises its fault."""
+        with self._cond:
+            while self.state.mapped < self.state.queued and not self._worker_error:
+                self._cond.wait(timeout=1.0)
+        if self._worker_error:
+            raise self._worker_error[0]
+
+    def _close_loop(self) -> None:
+        """After the last :meth:`_step`: the mapper finishes its queue and stops."""
+        thread, self._mapper_thread = getattr(self, "_mapper_thread", None), None
+        if thread is not None:
+            self._jobs.put(None)
+            thread.join()
+        if self._worker_error:
+            raise self._worker_error[0]
 
     def _frame(self, i: int, frame: RGBDFrame, gt: np.ndarray, jobs: queue.Queue) -> None:
         """Track frame ``i`` and schedule its mapping."""
@@ -627,7 +654,8 @@ class NeSLAM:
         st.position[frame.index] = len(st.poses)
         st.poses.append(pose.double().cpu())
         st.indices.append(i)
-        self.out.append_pose(st.stamps[-1], st.poses[-1].numpy())
+        if self.out is not None:
+            self.out.append_pose(st.stamps[-1], st.poses[-1].numpy())
         n_kf = len(st.keyframes)
         self._schedule(kf, jobs)
         if len(st.keyframes) > n_kf:
