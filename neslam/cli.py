@@ -24,6 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "mesh": ("neslam.slam.mesh_cli", "extract a run's mesh again (any voxel size)"),
     "report": ("neslam.slam.report", "write a run folder's report.html (offline, one file)"),
     "train": ("neslam.train_cli", "train a network shipped with neslam"),
+    "config": ("neslam.slam.config_cli", "show every config knob: value, range, unit, help"),
 }
 
 
@@ -78,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"neslam {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into `head`: not a fault
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -35,306 +35,285 @@ WINDOW = {"replica": 5, "synthetic": 5, "tum": 10, "scannet": 10}
 DATASET_KINDS = ("auto", "tum", "replica", "scannet", "synthetic")
 
 
+def knob(default, help: str, *, unit: str = "", lo=None, hi=None, lo_open: bool = False,
+         choices: tuple | None = None):
+    """A config field with its one line of help, its unit and its valid range or choices:
+    the one source that :meth:`SLAMConfig.validate`, ``neslam config show`` and the README's
+    table are made from. ``lo`` / ``hi`` may name another field of the same section."""
+    meta = {"help": help, "unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open,
+            "choices": choices}
+    return dc_field(default=default, metadata=meta)
+
+
 @dataclass
 class RenderConfig:
-    near: float = 0.1  # metres along camera z
-    far: float = 6.0
-    n_strat: int = 32
-    n_surface: int = 16
-    # Surface samples are drawn from N(D, max(S, this)^2): the sensor S (~5 mm at 2 m) is far
-    # narrower than the surface error of a young map, which would then fall between samples.
-    surface_std_min: float = 0.03
+    near: float = knob(0.1, "near plane of every ray", unit="m", lo=1e-4, hi=100)
+    far: float = knob(6.0, "far plane of every ray", unit="m", lo="near", hi=1000, lo_open=True)
+    n_strat: int = knob(32, "stratified samples per mapping / render ray", lo=0, hi=1024)
+    n_surface: int = knob(
+        16, "surface samples per ray, drawn from N(D, S^2) of the depth prior", lo=0, hi=1024)
+    surface_std_min: float = knob(
+        0.03, "floor on S when drawing surface samples: a young map's surface lies farther off "
+        "than the sensor noise", unit="m", lo=0, hi=10)
 
 
 @dataclass
 class PriorConfig:
     """Depth prior (D, S) given to the sampler and the depth losses."""
 
-    # "sensor": raw depth, S from the Kinect noise model; "constant": S = constant;
-    # "learned": D and S from the shipped depth completion network (neslam.nets)
-    kind: str = "sensor"
-    # S = scale * (a + b * (z - z0)^2): the axial noise of a structured-light sensor
-    # (Nguyen et al. 2012), in metres.
-    sensor_a: float = 0.0012
-    sensor_b: float = 0.0019
-    sensor_z0: float = 0.4
-    scale: float = 1.0
-    floor: float = 0.01  # lower bound on S: keeps the NLL loss and sampling well conditioned
-    constant: float = 0.02
-    # learned prior only: after each mapping call on a keyframe, one Adam step of the network
-    # on that frame, with the Gaussian NLL against the depth the map renders there (the
-    # paper's online incremental update); online_rays pixels are rendered for the target
-    online: bool = False
-    online_lr: float = 1e-5
-    online_rays: int = 1024
+    kind: str = knob(
+        "sensor", "depth prior (D, S): raw depth + sensor noise model, constant S, or the depth "
+        "completion net", choices=("sensor", "constant", "learned"))
+    sensor_a: float = knob(
+        0.0012, "a of the sensor model S = scale (a + b (z - z0)^2) (Nguyen et al. 2012)",
+        unit="m", lo=0, hi=10)
+    sensor_b: float = knob(0.0019, "b of the sensor model", unit="m", lo=0, hi=10)
+    sensor_z0: float = knob(0.4, "z0 of the sensor model", unit="m", lo=0, hi=10)
+    scale: float = knob(1.0, "scale of the sensor model's S", lo=0, hi=100, lo_open=True)
+    floor: float = knob(
+        0.01, "lower bound on S: keeps the NLL loss and the sampling well conditioned",
+        unit="m", lo=0, hi=10, lo_open=True)
+    constant: float = knob(0.02, "S of the constant prior", unit="m", lo=0, hi=10, lo_open=True)
+    online: bool = knob(
+        False, "learned prior: one Adam step of the net per keyframe against the map's rendered "
+        "depth (the paper's online update)")
+    online_lr: float = knob(1e-5, "Adam lr of the online update", lo=0, hi=1)
+    online_rays: int = knob(
+        1024, "pixels rendered as the online update's target", lo=1, hi=10_000_000)
 
 
 @dataclass
 class TrackingConfig:
-    iters: int = 8
-    n_pixels: int = 384
-    # Tracking rays always have a depth prior near the surface, so fewer stratified samples
-    # than mapping suffice (CPU budget); the surface samples do the work.
-    n_strat: int = 8
-    n_surface: int = 16
-    lr: float = 0.0  # 0 = the per-dataset value of TRACKING_LR
-    color_weight: float = 0.15  # lambda_1, Sec. IV-A
-    edge: int = 8  # pixels ignored at the border (undistortion / depth-edge artefacts)
-    # failure detection: the optimised pose is rejected (motion model used instead) when
-    # the loss is non-finite, ends above `max_loss_ratio` x its start, or the pose jumps more
-    # than these from the guess it started from (constant velocity, odometry or keypoints);
-    # an odometry guess itself must lie within them of the constant-velocity guess.
-    max_loss_ratio: float = 3.0
-    max_translation: float = 0.15  # metres
-    max_rotation_deg: float = 15.0
-    min_valid_pixels: int = 30  # fewer valid depth pixels: colour-only tracking
-    # lr of the last iteration as a fraction of the first (geometric decay): a large first
-    # step reaches the fast rotations of hand-held sequences, the small last ones settle
-    lr_decay: float = 1.0
-    # translation step per rotation step: Adam moves every se(3) coordinate by ~lr per
-    # iteration, i.e. 1 cm per 0.57 deg at lr 1e-2, far more translation than a hand-held
-    # camera makes in 1/30 s
-    lr_trans_ratio: float = 1.0
-    # the pose kept is the mean (in the tangent space of the start pose) of the last
-    # average_iters iterates; 0 = the last iterate
-    average_iters: int = 0
-    # how frames tracked with keypoints optimise their pose: "adam" (NICE-SLAM: `iters`
-    # steps at `lr`) or "gauss_newton" (`gn_iters` IRLS Gauss-Newton steps on the same loss,
-    # Levenberg-Marquardt damping `gn_damping`, each step clipped to gn_max_step_m /
-    # gn_max_step_deg; neslam.slam.gauss_newton). Random pixels always use Adam: redrawn
-    # every step, they give each GN step a different sample to fit exactly (on GT maps,
-    # damping 0.1: 1.47 cm from the GT start against Adam's 0.31). Three GN steps cost
-    # about as much as eight Adam steps. Measured before the Huber fix of
-    # NormalEquations.add_l1 (plain L1 gradients, which chatter near the minimum): on maps
-    # built with GT poses (benchmarks/tracking_on_maps.py, tum_fr1_rpy_200, 26 frames)
-    # keypoint tracking from the GT pose ended 0.17 / 0.29 cm from it at damping 3 / 1 (Adam:
-    # 0.48), from the odometry prior (0.32 cm) at 0.34 / 0.38 cm (Adam: 0.54); full runs
-    # (keypoints, seed 0) had a smaller frame-to-frame error (0.25 / 0.33 / 0.22 cm RMS per
-    # camera axis, Adam 0.28 / 0.32 / 0.35) but a constant drift (-0.04 / +0.04 cm per frame
-    # in camera x / y) and a worse ATE: 3.63 / 3.44 cm (Adam 2.65); the synthetic room gained
-    # (0.99 -> 0.80 / 0.96 cm). With the fix, the synthetic room (seeds 0 / 1) scores 0.74 /
-    # 0.75 cm (Adam 0.99 / 1.18), so its preset uses it; TUM stays on Adam: with the fix
-    # 3.60 cm (Adam 2.65), and on the colour-free TUM preset 3.57 (Adam 2.35), seed 0.
-    keypoint_solver: str = "adam"
-    gn_iters: int = 3
-    gn_damping: float = 3.0
-    gn_max_step_m: float = 0.02
-    gn_max_step_deg: float = 1.0
-    # where each frame's optimisation starts: "velocity" (constant-velocity model) or
-    # "odometry" (OpenCV dense RGB-D odometry from the previous frame, checked against the
-    # velocity guess with the jump limits above; neslam.slam.motion_prior)
-    motion_prior: str = "velocity"
-    # share of the valid pixels the odometry prior uses (OpenCV's default 0.07). Frame to
-    # frame at 320x240, 1.0 cuts the translation error on synthetic rooms: seed-0 room
-    # 0.34 -> 0.07 cm (0.07 overestimated the translation by 26 %), rotation 0.058 -> 0.024
-    # deg; three other rooms 0.30 -> 0.20, 0.19 -> 0.07, 0.21 -> 0.08 cm. tum_fr1_rpy_200:
-    # about the same (0.36 -> 0.34 cm, 0.33 -> 0.37 deg), so the TUM preset keeps 0.07
-    odometry_points: float = 1.0
+    iters: int = knob(8, "optimisation steps per tracked frame", lo=0, hi=10_000)
+    n_pixels: int = knob(384, "random pixels per step (random selector)", lo=1, hi=1_000_000)
+    n_strat: int = knob(
+        8, "stratified samples per tracking ray (the depth prior places the surface samples)",
+        lo=0, hi=1024)
+    n_surface: int = knob(16, "surface samples per tracking ray", lo=0, hi=1024)
+    lr: float = knob(
+        0.0, "Adam lr of the pose; 0 = the dataset kind's value (TRACKING_LR)", lo=0, hi=1)
+    color_weight: float = knob(0.15, "lambda_1: colour loss weight (Sec. IV-A)", lo=0, hi=100)
+    edge: int = knob(
+        8, "image border ignored (undistortion and depth-edge artefacts)", unit="px", lo=0, hi=1000)
+    max_loss_ratio: float = knob(
+        3.0, "a pose is rejected when the loss ends above this multiple of its start", lo=1, hi=1e6)
+    max_translation: float = knob(
+        0.15, "a pose (or odometry guess) farther than this from its guess is a jump, rejected",
+        unit="m", lo=0, hi=100, lo_open=True)
+    max_rotation_deg: float = knob(
+        15.0, "rotation jump limit, as max_translation", unit="deg", lo=0, hi=180, lo_open=True)
+    min_valid_pixels: int = knob(
+        30, "fewer valid depth pixels: colour-only tracking", lo=1, hi=1_000_000)
+    lr_decay: float = knob(
+        1.0, "lr of the last step as a fraction of the first (geometric decay)",
+        lo=0, hi=1, lo_open=True)
+    lr_trans_ratio: float = knob(
+        1.0, "translation step per rotation step of the pose lr", lo=0, hi=100, lo_open=True)
+    average_iters: int = knob(
+        0, "keep the tangent-space mean of the last N iterates; 0 = the last iterate",
+        lo=0, hi="iters")
+    keypoint_solver: str = knob(
+        "adam", "solver of keypoint-tracked frames: Adam, or IRLS Gauss-Newton "
+        "(neslam.slam.gauss_newton)", choices=("adam", "gauss_newton"))
+    gn_iters: int = knob(3, "Gauss-Newton steps per frame", lo=0, hi=1000)
+    gn_damping: float = knob(
+        3.0, "Levenberg-Marquardt damping of the Gauss-Newton steps", lo=0, hi=1e6)
+    gn_max_step_m: float = knob(
+        0.02, "largest translation of one Gauss-Newton step", unit="m", lo=0, hi=10, lo_open=True)
+    gn_max_step_deg: float = knob(
+        1.0, "largest rotation of one Gauss-Newton step", unit="deg", lo=0, hi=180, lo_open=True)
+    motion_prior: str = knob(
+        "velocity", "where each frame's optimisation starts: constant velocity, or OpenCV RGB-D "
+        "odometry checked against it", choices=("velocity", "odometry"))
+    odometry_points: float = knob(
+        1.0, "share of the valid pixels the odometry prior uses (OpenCV's default 0.07)",
+        lo=0, hi=1, lo_open=True)
     # --- keypoint tracking (Sec. III-D/E) ---------------------------------------------------
-    # "random": n_pixels uniform valid-depth pixels redrawn every iteration, L_D_v + l1 L_c
-    # (NICE-SLAM's tracker, the core's baseline); "keypoints": the frame's detected keypoints
-    # with patch-wise losses and the ICP term; too few keypoints fall back to random pixels.
-    selector: str = "random"
-    # keypoint mode tracks at this multiple of the lr (frames that fall back to random pixels
-    # keep the lr). The TUM preset doubles it; on the synthetic room, where the lr is already
-    # 4x TUM's, doubling it made keypoint ATE worse: 0.99 / 1.18 -> 1.31 / 1.98 cm (seeds 0 / 1)
-    keypoint_lr_scale: float = 1.0
-    # tracking keypoints (x 9 rays with 3x3 patches): 32 = 288 rays, three quarters of the
-    # random tracker's 384, to pay for detection and refinement. 60 frames alone, s/frame
-    # against random pixels: tum_fr1_rpy_200 2.06 / 2.12, synthetic room 2.02 / 1.86
-    n_keypoints: int = 32
-    min_keypoints: int = 12  # fewer detected: random pixels fill up (logged)
-    keypoint_threshold: float = 0.005
-    keypoint_nms: int = 3
-    patch_loss: bool = True  # 3x3 patch per keypoint; False = its centre pixel only
-    # tracking keypoints whose patch spans a depth step above this (metres) are skipped; 0 = off
-    keypoint_max_depth_step: float = 0.0
-    # best keypoint of each cell of a grid x grid split of the image first; 0 = by score only
-    keypoint_grid: int = 0
-    patch_size: int = 3
-    depth_weight: float = 0.35  # lambda_pD of the plain patch depth L1 (keypoint mode)
-    icp_weight: float = 0.2  # lambda_2 of L_ICP; 0 = off (the "w/o ICP loss" ablation)
-    icp_keypoints: int = 150  # detections per frame the ICP correspondences come from
-    # correspondence of a projected previous keypoint: the current keypoint of best
-    # descriptor similarity within icp_radius px (0 = simply the nearest one); pairs
-    # farther apart than icp_max_px are outliers
-    icp_radius: float = 8.0
-    icp_max_px: float = 24.0
-    icp_trim: float = 0.5  # fraction of ICP pairs kept (smallest errors); 1 = all
-    # keyframes (besides the previous frame) whose keypoints also enter L_ICP, one term each:
-    # those that see most of the current view. 0 = the previous frame only (the paper's term)
-    # The odometry guess lands within a few pixels, so pairs are searched within 8 px (at GT
-    # poses on tum_fr1_rpy_200, previous-frame pairs within 3 px of the true projection: 40 %
-    # at 24 px, 64 % at 8 px; keyframe pairs 19 -> 45 %). tum_fr1_rpy_200, seeds 0 / 1 / 2:
-    # ATE 2.71 / 2.96 / 2.89 cm with 3 references against 3.48 / 3.61 (s0 / s1) for the
-    # previous frame alone at 24 px; synthetic room, seed 0: 0.99 cm against 3.09
-    icp_keyframes: int = 3
-    # keypoint mode: start from the ICP term's closed-form minimiser (RANSAC rigid fit of the
-    # matched keypoints' 3-D points) instead of the constant-velocity guess when at least
-    # init_min_inliers pairs agree within init_threshold metres. Not where the odometry motion
-    # prior succeeded: its guess is the better start
-    init_from_keypoints: bool = True
-    # "rigid": 3-D -> 3-D RANSAC + Umeyama; "pnp": 3-D -> 2-D (OpenCV RANSAC PnP). Measured
-    # from GT previous poses on tum_fr1_rpy_200 (40 pairs): rigid 0.61 cm / 0.45 deg mean
-    # error, pnp 1.53 cm / 0.81 deg (outliers up to 6.9 deg)
-    init_method: str = "rigid"
-    init_min_inliers: int = 15
-    init_threshold: float = 0.02  # metres (rigid)
-    init_px: float = 3.0  # reprojection inlier threshold (pnp)
-    # descriptor check of each ICP pair: cosine of the two descriptors must reach this
-    # (-1 = no check)
-    icp_min_similarity: float = 0.3
+    selector: str = knob(
+        "random", "tracking pixels: random valid-depth pixels, or the keypoint net's detections "
+        "with patch and ICP losses", choices=("random", "keypoints"))
+    keypoint_lr_scale: float = knob(
+        1.0, "keypoint-tracked frames use lr x this", lo=0, hi=100, lo_open=True)
+    n_keypoints: int = knob(
+        32, "keypoints tracked per frame (x patch_size^2 rays)", lo=1, hi=100_000)
+    min_keypoints: int = knob(
+        12, "fewer detected: random pixels fill up (logged)", lo=0, hi="n_keypoints")
+    keypoint_threshold: float = knob(0.005, "detector score threshold", lo=0, hi=1)
+    keypoint_nms: int = knob(
+        3, "non-maximum suppression radius of the detector", unit="px", lo=0, hi=100)
+    patch_loss: bool = knob(True, "3x3 patch per keypoint; false = its centre pixel only")
+    keypoint_max_depth_step: float = knob(
+        0.0, "skip keypoints whose patch spans a larger depth step; 0 = off",
+        unit="m", lo=0, hi=100)
+    keypoint_grid: int = knob(
+        0, "best keypoint of each cell of a grid x grid split first; 0 = by score only",
+        lo=0, hi=1000)
+    patch_size: int = knob(3, "side of the square patch per keypoint (odd)", unit="px", lo=1, hi=15)
+    depth_weight: float = knob(
+        0.35, "lambda_pD: patch depth L1 weight (keypoint mode)", lo=0, hi=100)
+    icp_weight: float = knob(
+        0.2, "lambda_2: keypoint ICP loss weight; 0 = off (the w/o ICP ablation)", lo=0, hi=100)
+    icp_keypoints: int = knob(150, "detections per frame the ICP pairs come from", lo=1, hi=100_000)
+    icp_radius: float = knob(
+        8.0, "search radius for a projected keypoint's pair (best descriptor within it); 0 = "
+        "nearest", unit="px", lo=0, hi=10_000)
+    icp_max_px: float = knob(
+        24.0, "ICP pairs farther apart are outliers", unit="px", lo=0, hi=10_000, lo_open=True)
+    icp_trim: float = knob(
+        0.5, "share of ICP pairs kept (smallest errors)", lo=0, hi=1, lo_open=True)
+    icp_keyframes: int = knob(
+        3, "keyframes besides the previous frame whose keypoints enter the ICP loss", lo=0, hi=1000)
+    init_from_keypoints: bool = knob(
+        True, "keypoint mode: start from a RANSAC fit of the matched keypoints where odometry did "
+        "not succeed")
+    init_method: str = knob(
+        "rigid", "that fit: 3-D to 3-D rigid (RANSAC + Umeyama) or 3-D to 2-D PnP",
+        choices=("pnp", "rigid"))
+    init_min_inliers: int = knob(15, "inliers the fit needs", lo=3, hi=100_000)
+    init_threshold: float = knob(
+        0.02, "inlier distance of the rigid fit", unit="m", lo=0, hi=10, lo_open=True)
+    init_px: float = knob(
+        3.0, "inlier reprojection error of the PnP fit", unit="px", lo=0, hi=1000, lo_open=True)
+    icp_min_similarity: float = knob(
+        0.3, "descriptor cosine an ICP pair must reach; -1 = no check", lo=-1, hi=1)
 
 
 @dataclass
 class RefineConfig:
     """NeRF-based self-supervised refinement of the keypoint net (Sec. III-D), keypoint mode."""
 
-    enabled: bool = True
-    # refine on every k-th keyframe. tum_fr1_rpy_200, seed 0, 48 keypoints: ATE 2.82 cm without
-    # refinement, 2.71 on every 3rd, 3.10 on every 6th: within the seed-to-seed spread, so the
-    # cheaper one. TUM preset (colour-free), seeds 0-3: every 6th 2.35 / 2.36 / 2.62 / 3.22 cm
-    # (RPE-30 rotation 2.23 deg mean), every 3rd 2.45 / 2.59 / 2.70 / 2.70 (2.14 deg; +0.1 s per
-    # frame), every 2nd 2.55 / - / - / 2.65 (seeds 0 / 3): the same mean ATE, so still the 6th.
-    # Off (refine.enabled false), seeds 0-3: 2.48 / 2.94 / 2.73 / 2.97 cm (2.78; RPE-30 2.11)
-    every: int = 6
-    views: int = 1  # virtual views rendered per refinement
-    steps: int = 3  # detector updates per refinement
-    lr: float = 3e-4
-    rot_deg: float = 5.0  # perturbation of the virtual views
-    trans_m: float = 0.05
-    # virtual views are rendered at this fraction of the frame size and upsampled: a full
-    # 320x240 render costs seconds on a CPU
-    scale: float = 0.5
-    # render passes of a virtual view (render_image's prior_passes: the views have no depth
-    # prior). 3 -> 2 on a tum_fr1_rpy_200 map: 28 % less time, median depth change 0.03 cm
-    render_passes: int = 2
-    # the keyframe's depth, forward-warped into each virtual view, as its render prior: one
-    # pass for the pixels it covers instead of render_passes. On a tum_fr1_rpy_200 map (GT
-    # poses, 8 keyframes): 35 % less render time, 96.7 % of the keypoint labels equal to
-    # those of a 3-pass render (2 passes: 98.3 %)
-    warped_prior: bool = True
-    train: str = "detector"  # "detector": head only; "all": encoder too (drifts descriptors)
+    enabled: bool = knob(
+        True, "self-supervised refinement of the keypoint net on views rendered from the map "
+        "(Sec. III-D)")
+    every: int = knob(6, "refine on every k-th keyframe", lo=1, hi=10_000)
+    views: int = knob(1, "virtual views rendered per refinement", lo=1, hi=100)
+    steps: int = knob(3, "detector updates per refinement", lo=0, hi=10_000)
+    lr: float = knob(3e-4, "Adam lr of the refinement", lo=0, hi=1)
+    rot_deg: float = knob(
+        5.0, "rotation of the virtual views from the keyframe", unit="deg", lo=0, hi=90)
+    trans_m: float = knob(
+        0.05, "translation of the virtual views from the keyframe", unit="m", lo=0, hi=10)
+    scale: float = knob(
+        0.5, "virtual views are rendered at this fraction of the frame size",
+        lo=0, hi=1, lo_open=True)
+    render_passes: int = knob(2, "coarse-to-fine render passes of a virtual view", lo=1, hi=10)
+    warped_prior: bool = knob(
+        True, "the keyframe's depth warped into each virtual view guides its render")
+    train: str = knob(
+        "detector", "what refinement trains: the detector head, or the encoder too",
+        choices=("detector", "all"))
 
 
 @dataclass
 class MappingConfig:
-    every: int = 5  # map every k frames
-    iters: int = 15
-    first_iters: int = 60  # the first frame builds the map from nothing
-    n_pixels: int = 512
-    window: int = 0  # active keyframes; 0 = per-dataset value of WINDOW
-    keyframe_every: int = 5
-    # keyframes added to each window from the whole run, overlapping the current view or not
-    # (NICE-SLAM's global keyframe selection; keyframes.select_window)
-    global_keyframes: int = 0
-    # fraction of each batch's rays taken from the current frame (0 = uniform over the window).
-    # 0: measured, 0.5 made tum_fr1_rpy_200 mapping-only (40 frames) worse, 16.3 -> 19.2 cm
-    current_ratio: float = 0.0
-    # stage split of each mapping call: mid only, then mid + fine, then everything (Sec. III-E).
-    # 0.2 / 0.3 helped mapping at GT poses (synthetic room, seed 0: Comp-ratio 79.8 -> 84.2 %,
-    # rendered Depth L1 2.57 -> 2.45 cm) but not full SLAM (Depth L1 2.7 -> 3.9 / 9.4, seeds 0 / 1)
-    mid_ratio: float = 0.4
-    fine_ratio: float = 0.6
-    # NICE-SLAM's stage rates (0.1 / 0.005 / 0.001) left fresh grids of our decoders stuck;
-    # 0.05 for every grid was the best of the few settings measured on an 80x60 room.
-    lr_mid: float = 0.05
-    lr_mid_joint: float = 0.05
-    lr_fine: float = 0.05
-    lr_coarse: float = 0.05
-    lr_color: float = 0.05
-    lr_decoder: float = 0.005
-    # VolSDF's learnable beta, at its own rate. Adam moves it by about this much per colour-stage
-    # step, i.e. by its whole initial value (0.005): on tum_fr1_rpy_200 it walks to 0.03-0.04
-    # within the first mapping call, and the render then sits 1.5 cm behind the observed depth
-    # (median, 0-2 m), which pulls every tracked pose forward along the view rays. 0 keeps
-    # field.beta_init (the TUM preset); the synthetic room tracks better with the learned one.
-    lr_beta: float = 0.005
-    # bundle adjustment: Adam lr on the window's keyframe poses (right se(3) increments, as
-    # tracking's, Adam moments kept per keyframe across calls) in the colour stage; frame 0
-    # stays fixed, mapping-only runs keep their GT poses. 0 = off, in every preset. At 5e-4,
-    # seed 0: tum_fr1_rpy_200 random pixels 3.64 -> 3.09 cm (RPE-30 rotation 3.10 -> 2.67
-    # deg), keypoints 2.65 -> 2.64 cm but 2.22 -> 2.47 deg (1e-3: 2.64 / 2.34); synthetic room
-    # keypoints 0.99 -> 1.19 cm. Mapping iterations ~10-25 % slower. A fresh Adam per call (its
-    # first steps are lr x sign whatever the noise) scored 3.02 / 2.77 cm (random / keypoints)
-    # on TUM, 2.01 / 1.08 on the synthetic room
-    pose_lr: float = 0.0
-    color_weight: float = 0.3  # lambda_c
-    eikonal_weight: float = 0.1  # lambda_e
-    eikonal_points: int = 1024
-    # direct SDF supervision from depth (see mapper.sdf_supervision); 0 = paper losses only
-    sdf_weight: float = 10.0
-    sdf_band: float = 0.1
-    # rays per iteration whose samples get the SDF supervision; 512 = every rendered ray. On
-    # tum_fr1_rpy_200 (20 frames, GT poses) 256 -> 512 took the map's depth L1 from 5.1 / 3.9 to
-    # 2.9 / 3.2 cm (seeds 0 / 1); 1024 rays at the same weight scored 4.1
-    sdf_rays: int = 512
-    sdf_samples: int = 16  # extra uniform samples per such ray in [near, D + band]
-    min_render_std: float = 0.05  # floor on the rendered S_hat inside the depth NLL (metres)
-    bounds_margin: float = 0.5  # metres of free space kept around observed points
-    min_valid_ratio: float = 0.02  # frames with less valid depth are not mapped
+    every: int = knob(5, "map every k-th frame", lo=1, hi=10_000)
+    iters: int = knob(15, "mapping iterations per mapping frame", lo=1, hi=100_000)
+    first_iters: int = knob(
+        60, "mapping iterations of the first frame (the map from nothing)", lo=1, hi=100_000)
+    n_pixels: int = knob(512, "rays per mapping iteration", lo=1, hi=10_000_000)
+    window: int = knob(
+        0, "active keyframes per mapping call; 0 = the dataset kind's value (WINDOW)",
+        lo=0, hi=1000)
+    keyframe_every: int = knob(5, "a keyframe every k frames", lo=1, hi=10_000)
+    global_keyframes: int = knob(
+        0, "keyframes added to each window from the whole run (NICE-SLAM's global selection)",
+        lo=0, hi=10_000)
+    current_ratio: float = knob(
+        0.0, "share of each batch's rays from the current frame; 0 = uniform over the window",
+        lo=0, hi=1)
+    mid_ratio: float = knob(
+        0.4, "share of each mapping call on the mid grid alone (Sec. III-E stages)", lo=0, hi=1)
+    fine_ratio: float = knob(
+        0.6, "end of the mid + fine stage, as a share of the call", lo="mid_ratio", hi=1)
+    lr_mid: float = knob(0.05, "Adam lr of the mid grid, mid stage", lo=0, hi=10)
+    lr_mid_joint: float = knob(0.05, "Adam lr of the mid grid in the later stages", lo=0, hi=10)
+    lr_fine: float = knob(0.05, "Adam lr of the fine grid", lo=0, hi=10)
+    lr_coarse: float = knob(0.05, "Adam lr of the coarse grid", lo=0, hi=10)
+    lr_color: float = knob(0.05, "Adam lr of the colour grid / hash table", lo=0, hi=10)
+    lr_decoder: float = knob(0.005, "Adam lr of the colour decoder", lo=0, hi=10)
+    lr_beta: float = knob(0.005, "Adam lr of VolSDF's beta; 0 = keep field.beta_init", lo=0, hi=10)
+    pose_lr: float = knob(
+        0.0, "bundle adjustment: Adam lr of the window's keyframe poses; 0 = off", lo=0, hi=1)
+    color_weight: float = knob(0.3, "lambda_c: colour loss weight", lo=0, hi=100)
+    eikonal_weight: float = knob(0.1, "lambda_e: Eikonal loss weight", lo=0, hi=100)
+    eikonal_points: int = knob(
+        1024, "points per iteration of the Eikonal loss", lo=0, hi=10_000_000)
+    sdf_weight: float = knob(
+        10.0, "direct SDF supervision from depth (mapper.sdf_supervision); 0 = the paper's losses "
+        "only", lo=0, hi=1e6)
+    sdf_band: float = knob(
+        0.1, "truncation band of that supervision", unit="m", lo=0, hi=10, lo_open=True)
+    sdf_rays: int = knob(
+        512, "rays per iteration whose samples get the SDF supervision", lo=0, hi=10_000_000)
+    sdf_samples: int = knob(
+        16, "extra uniform samples per such ray in [near, D + band]", lo=0, hi=10_000)
+    min_render_std: float = knob(
+        0.05, "floor on the rendered S inside the depth NLL", unit="m", lo=0, hi=10)
+    bounds_margin: float = knob(
+        0.5, "free space kept around observed points in the map bounds", unit="m", lo=0, hi=100)
+    min_valid_ratio: float = knob(
+        0.02, "frames with a smaller share of valid depth are not mapped (their turn passes on)",
+        lo=0, hi=1)
 
 
 @dataclass
 class MeshConfig:
-    # marching-cubes step (metres). 0.05 -> 0.03 on the synthetic room (mapping only, 100
-    # frames): Comp 3.69 -> 3.43 cm, Comp-ratio 78.2 -> 81.5 %, extraction 1.4 -> 5.4 s
-    voxel: float = 0.03
-    cull: bool = True
-    depth_tol: float = 0.1  # metres behind the observed surface still counted as seen
-    # vertices this far (metres) in front of a keyframe's depth lie in space the camera saw
-    # through: floaters, removed (0 = kept)
-    free_space_tol: float = 0.05
-    min_component: int = 100  # connected pieces of fewer faces are removed after culling
-    chunk: int = 65536
+    voxel: float = knob(0.03, "marching-cubes step", unit="m", lo=1e-3, hi=10)
+    cull: bool = knob(True, "remove mesh parts no keyframe saw")
+    depth_tol: float = knob(
+        0.1, "depth behind the observed surface still counted as seen", unit="m", lo=0, hi=10)
+    free_space_tol: float = knob(
+        0.05, "vertices this far in front of a keyframe's depth are floaters, removed; 0 = kept",
+        unit="m", lo=0, hi=10)
+    min_component: int = knob(
+        100, "connected pieces of fewer faces are removed after culling", lo=0, hi=100_000_000)
+    chunk: int = knob(65536, "SDF queries per batch of the extraction", lo=1, hi=100_000_000)
 
 
 @dataclass
 class OutputConfig:
-    # the honest map metrics (neslam.slam.map_eval): the field rendered without any depth
-    # prior at eval_views poses spread over the run, on every eval_step-th pixel, with
-    # eval_passes coarse-to-fine passes of eval_strat + eval_surface samples per ray
-    eval_views: int = 50
-    eval_step: int = 8
-    eval_strat: int = 16
-    eval_surface: int = 16
-    eval_passes: int = 2
-    floater_tol: float = 0.05  # metres in front of an observed depth that count as floater
-    # frames rendered into renders/ on every render_step-th pixel, unguided (eval_passes
-    # passes of render_strat + render_surface samples per ray)
-    n_renders: int = 3
-    render_step: int = 2
-    mesh_views: int = 4  # PNG pictures of the mesh in mesh_views/
-    # the *_guided figures: the n_renders frames on every eval_step-th pixel, their samples
-    # following the frame's own depth prior (render_strat stratified + render_surface)
-    render_strat: int = 8
-    render_surface: int = 16
-    render_chunk: int = 4096
-    mesh: bool = True
-    report: bool = True  # report.html (neslam.slam.report) at the end of the run
-    # checkpoint.pt (for --resume, `neslam render` / `neslam mesh`): after every
-    # checkpoint_every frames (0 = by time only), after checkpoint_s seconds of work since the
-    # last one, and at the end
-    checkpoint_every: int = 0
-    checkpoint_s: float = 300.0
-    # Python threads rendering the finish's views side by side (0 = one per core); each
-    # torch op keeps the run's `threads` intra-op threads
-    threads: int = 0
+    eval_views: int = knob(
+        50, "poses spread over the run where the map alone is rendered for Depth L1 / PSNR",
+        lo=0, hi=100_000)
+    eval_step: int = knob(8, "those renders use every k-th pixel", lo=1, hi=64)
+    eval_strat: int = knob(16, "stratified samples per pass of those renders", lo=0, hi=1024)
+    eval_surface: int = knob(16, "surface samples per pass of those renders", lo=0, hi=1024)
+    eval_passes: int = knob(
+        2, "coarse-to-fine passes of those renders (no depth prior)", lo=1, hi=10)
+    floater_tol: float = knob(
+        0.05, "mesh in front of an observed depth by more than this counts as floater",
+        unit="m", lo=0, hi=10, lo_open=True)
+    n_renders: int = knob(3, "frames rendered into renders/ (and priors/)", lo=0, hi=10_000)
+    render_step: int = knob(2, "renders/ use every k-th pixel", lo=1, hi=64)
+    mesh_views: int = knob(4, "PNG pictures of the mesh in mesh_views/", lo=0, hi=100)
+    render_strat: int = knob(8, "stratified samples of the *_guided renders", lo=0, hi=1024)
+    render_surface: int = knob(16, "surface samples of the *_guided renders", lo=1, hi=1024)
+    render_chunk: int = knob(4096, "rays per batch of every render", lo=1, hi=10_000_000)
+    mesh: bool = knob(True, "extract mesh.ply at the end")
+    report: bool = knob(True, "write report.html at the end")
+    checkpoint_every: int = knob(
+        0, "checkpoint.pt every N frames; 0 = by time only", lo=0, hi=10_000_000)
+    checkpoint_s: float = knob(
+        300.0, "checkpoint.pt after this much work since the last one", unit="s", lo=0, hi=1e7)
+    threads: int = knob(
+        0, "Python threads rendering the finish's views; 0 = one per core", lo=0, hi=256)
 
 
 @dataclass
 class SLAMConfig:
-    dataset: str = "auto"  # selects the tracking lr and window presets
-    seed: int = 0
-    device: str = "cpu"
-    mode: str = "parallel"  # tracking and mapping threads; "sequential": one thread
-    mapping_only: bool = False  # use ground-truth poses, map only
-    # torch intra-op threads, 0 = torch default. 1 by default: on a busy 2-core machine two
-    # OpenMP threads per op ran 10-30x slower than one (measured), and the parallel mode
-    # already keeps both cores busy with its two threads.
-    threads: int = 1
+    dataset: str = knob(
+        "auto", "dataset kind: picks the per-kind presets; auto = from the data",
+        choices=DATASET_KINDS)
+    seed: int = knob(
+        0, "seed of every random choice: the same seed gives the same run", lo=0, hi=2**63 - 1)
+    device: str = knob("cpu", "cpu or cuda[:N]")
+    mode: str = knob(
+        "parallel", "parallel: tracking and mapping threads on a fixed schedule; sequential: one "
+        "thread", choices=("sequential", "parallel"))
+    mapping_only: bool = knob(False, "map with ground-truth poses, no tracking")
+    threads: int = knob(1, "torch intra-op threads; 0 = torch's default", lo=0, hi=256)
     field: dict = dc_field(default_factory=dict)  # overrides of neslam.field.FieldConfig
-    decoder_weights: str = ""  # pretrained geometry decoders; "" = the shipped file
+    decoder_weights: str = knob("", "pretrained geometry decoders; empty = the shipped file")
     render: RenderConfig = dc_field(default_factory=RenderConfig)
     prior: PriorConfig = dc_field(default_factory=PriorConfig)
     tracking: TrackingConfig = dc_field(default_factory=TrackingConfig)
@@ -371,136 +350,40 @@ class SLAMConfig:
         return cfg
 
     def validate(self) -> None:
-        _check_choice("dataset", self.dataset, DATASET_KINDS)
-        _check_choice("mode", self.mode, ("sequential", "parallel"))
+        """Every knob against its range or choices (:func:`knob`), then the rules that tie
+        knobs together; the first fault is a :class:`ConfigError` naming its field."""
+        for name, value, meta, section in iter_knobs(self):
+            if meta.get("choices") is not None:
+                _check_choice(name, value, meta["choices"])
+            if meta.get("lo") is not None or meta.get("hi") is not None:
+                lo, hi = (getattr(section, b) if isinstance(b, str) else b
+                          for b in (meta["lo"], meta["hi"]))
+                _check_range(name, value, -math.inf if lo is None else lo,
+                             math.inf if hi is None else hi, meta["lo_open"])
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ConfigError("device", f"must be 'cpu' or 'cuda[:N]', got '{self.device}'")
-        _check_range("threads", self.threads, 0, 256)
-        _check_range("seed", self.seed, 0, 2**63 - 1)
-        r = self.render
-        _check_range("render.near", r.near, 1e-4, 100, lo_open=False)
-        _check_range("render.far", r.far, r.near, 1000, lo_open=True)
-        _check_range("render.n_strat", r.n_strat, 0, 1024)
-        _check_range("render.n_surface", r.n_surface, 0, 1024)
-        _check_range("render.surface_std_min", r.surface_std_min, 0, 10)
-        if r.n_strat + r.n_surface < 2:
-            raise ConfigError("render.n_strat", "n_strat + n_surface must be >= 2")
-        p = self.prior
-        _check_choice("prior.kind", p.kind, ("sensor", "constant", "learned"))
-        for name in ("sensor_a", "sensor_b", "sensor_z0"):
-            _check_range(f"prior.{name}", getattr(p, name), 0, 10)
-        _check_range("prior.scale", p.scale, 0, 100, lo_open=True)
-        _check_range("prior.floor", p.floor, 0, 10, lo_open=True)
-        _check_range("prior.constant", p.constant, 0, 10, lo_open=True)
-        _check_range("prior.online_lr", p.online_lr, 0, 1)
-        _check_range("prior.online_rays", p.online_rays, 1, 10_000_000)
-        if p.online and p.kind != "learned":
-            raise ConfigError("prior.online", "needs prior.kind=learned (a network to update)")
-        t = self.tracking
-        _check_range("tracking.iters", t.iters, 0, 10_000)
-        _check_range("tracking.n_pixels", t.n_pixels, 1, 1_000_000)
-        _check_range("tracking.lr", t.lr, 0, 1)
-        _check_range("tracking.n_strat", t.n_strat, 0, 1024)
-        _check_range("tracking.n_surface", t.n_surface, 0, 1024)
-        if t.n_strat + t.n_surface < 2:
-            raise ConfigError("tracking.n_strat", "n_strat + n_surface must be >= 2")
-        _check_range("tracking.color_weight", t.color_weight, 0, 100)
-        _check_range("tracking.edge", t.edge, 0, 1000)
-        _check_range("tracking.max_loss_ratio", t.max_loss_ratio, 1, 1e6)
-        _check_range("tracking.max_translation", t.max_translation, 0, 100, lo_open=True)
-        _check_range("tracking.max_rotation_deg", t.max_rotation_deg, 0, 180, lo_open=True)
-        _check_range("tracking.min_valid_pixels", t.min_valid_pixels, 1, 1_000_000)
-        _check_range("tracking.lr_decay", t.lr_decay, 0, 1, lo_open=True)
-        _check_choice("tracking.selector", t.selector, ("random", "keypoints"))
-        _check_range("tracking.keypoint_lr_scale", t.keypoint_lr_scale, 0, 100, lo_open=True)
-        _check_range("tracking.average_iters", t.average_iters, 0, t.iters)
-        _check_choice("tracking.keypoint_solver", t.keypoint_solver, ("adam", "gauss_newton"))
-        _check_range("tracking.gn_iters", t.gn_iters, 0, 1000)
-        _check_range("tracking.gn_damping", t.gn_damping, 0, 1e6)
-        _check_range("tracking.gn_max_step_m", t.gn_max_step_m, 0, 10, lo_open=True)
-        _check_range("tracking.gn_max_step_deg", t.gn_max_step_deg, 0, 180, lo_open=True)
-        _check_choice("tracking.motion_prior", t.motion_prior, ("velocity", "odometry"))
-        _check_range("tracking.odometry_points", t.odometry_points, 0, 1, lo_open=True)
-        _check_range("tracking.n_keypoints", t.n_keypoints, 1, 100_000)
-        _check_range("tracking.min_keypoints", t.min_keypoints, 0, t.n_keypoints)
-        _check_range("tracking.keypoint_threshold", t.keypoint_threshold, 0, 1)
-        _check_range("tracking.keypoint_nms", t.keypoint_nms, 0, 100)
-        _check_range("tracking.patch_size", t.patch_size, 1, 15)
-        if t.patch_size % 2 == 0:
-            raise ConfigError("tracking.patch_size", f"must be odd, got {t.patch_size}")
-        _check_range("tracking.depth_weight", t.depth_weight, 0, 100)
-        _check_range("tracking.icp_weight", t.icp_weight, 0, 100)
-        _check_range("tracking.icp_keypoints", t.icp_keypoints, 1, 100_000)
-        _check_range("tracking.icp_max_px", t.icp_max_px, 0, 10_000, lo_open=True)
-        _check_range("tracking.icp_radius", t.icp_radius, 0, 10_000)
-        _check_range("tracking.icp_trim", t.icp_trim, 0, 1, lo_open=True)
-        _check_range("tracking.icp_keyframes", t.icp_keyframes, 0, 1000)
-        _check_range("tracking.keypoint_max_depth_step", t.keypoint_max_depth_step, 0, 100)
-        _check_range("tracking.keypoint_grid", t.keypoint_grid, 0, 1000)
-        _check_range("tracking.init_min_inliers", t.init_min_inliers, 3, 100_000)
-        _check_choice("tracking.init_method", t.init_method, ("pnp", "rigid"))
-        _check_range("tracking.init_px", t.init_px, 0, 1000, lo_open=True)
-        _check_range("tracking.init_threshold", t.init_threshold, 0, 10, lo_open=True)
-        _check_range("tracking.lr_trans_ratio", t.lr_trans_ratio, 0, 100, lo_open=True)
-        _check_range("tracking.icp_min_similarity", t.icp_min_similarity, -1, 1)
-        f = self.refine
-        _check_range("refine.every", f.every, 1, 10_000)
-        _check_range("refine.views", f.views, 1, 100)
-        _check_range("refine.steps", f.steps, 0, 10_000)
-        _check_range("refine.lr", f.lr, 0, 1)
-        _check_range("refine.rot_deg", f.rot_deg, 0, 90)
-        _check_range("refine.trans_m", f.trans_m, 0, 10)
-        _check_range("refine.scale", f.scale, 0, 1, lo_open=True)
-        _check_range("refine.render_passes", f.render_passes, 1, 10)
-        _check_choice("refine.train", f.train, ("detector", "all"))
-        m = self.mapping
-        _check_range("mapping.every", m.every, 1, 10_000)
-        _check_range("mapping.iters", m.iters, 1, 100_000)
-        _check_range("mapping.first_iters", m.first_iters, 1, 100_000)
-        _check_range("mapping.n_pixels", m.n_pixels, 1, 10_000_000)
-        _check_range("mapping.window", m.window, 0, 1000)
-        _check_range("mapping.keyframe_every", m.keyframe_every, 1, 10_000)
-        _check_range("mapping.current_ratio", m.current_ratio, 0, 1)
-        _check_range("mapping.mid_ratio", m.mid_ratio, 0, 1)
-        _check_range("mapping.fine_ratio", m.fine_ratio, m.mid_ratio, 1)
-        for name in ("lr_mid", "lr_mid_joint", "lr_fine", "lr_coarse", "lr_color", "lr_decoder",
-                     "lr_beta"):
-            _check_range(f"mapping.{name}", getattr(m, name), 0, 10)
-        _check_range("mapping.pose_lr", m.pose_lr, 0, 1)
-        _check_range("mapping.color_weight", m.color_weight, 0, 100)
-        _check_range("mapping.eikonal_weight", m.eikonal_weight, 0, 100)
-        _check_range("mapping.eikonal_points", m.eikonal_points, 0, 10_000_000)
-        _check_range("mapping.sdf_weight", m.sdf_weight, 0, 1e6)
-        _check_range("mapping.sdf_band", m.sdf_band, 0, 10, lo_open=True)
-        _check_range("mapping.sdf_rays", m.sdf_rays, 0, 10_000_000)
-        _check_range("mapping.sdf_samples", m.sdf_samples, 0, 10_000)
-        _check_range("mapping.min_render_std", m.min_render_std, 0, 10)
-        _check_range("mapping.bounds_margin", m.bounds_margin, 0, 100)
-        _check_range("mapping.min_valid_ratio", m.min_valid_ratio, 0, 1)
-        _check_range("mapping.global_keyframes", m.global_keyframes, 0, 10_000)
-        _check_range("mesh.voxel", self.mesh.voxel, 1e-3, 10)
-        _check_range("mesh.depth_tol", self.mesh.depth_tol, 0, 10)
-        _check_range("mesh.chunk", self.mesh.chunk, 1, 100_000_000)
-        _check_range("mesh.free_space_tol", self.mesh.free_space_tol, 0, 10)
-        _check_range("mesh.min_component", self.mesh.min_component, 0, 100_000_000)
+        for name, sec in (("render", self.render), ("tracking", self.tracking)):
+            if sec.n_strat + sec.n_surface < 2:
+                raise ConfigError(f"{name}.n_strat", "n_strat + n_surface must be >= 2")
         o = self.output
-        _check_range("output.eval_views", o.eval_views, 0, 100_000)
-        _check_range("output.eval_step", o.eval_step, 1, 64)
-        _check_range("output.eval_strat", o.eval_strat, 0, 1024)
-        _check_range("output.eval_surface", o.eval_surface, 0, 1024)
         if o.eval_strat + o.eval_surface < 2:
             raise ConfigError("output.eval_strat", "eval_strat + eval_surface must be >= 2")
-        _check_range("output.eval_passes", o.eval_passes, 1, 10)
-        _check_range("output.floater_tol", o.floater_tol, 0, 10, lo_open=True)
-        _check_range("output.render_step", o.render_step, 1, 64)
-        _check_range("output.threads", o.threads, 0, 256)
-        _check_range("output.mesh_views", o.mesh_views, 0, 100)
-        _check_range("output.n_renders", self.output.n_renders, 0, 10_000)
-        _check_range("output.render_chunk", self.output.render_chunk, 1, 10_000_000)
-        _check_range("output.render_strat", self.output.render_strat, 0, 1024)
-        _check_range("output.render_surface", self.output.render_surface, 1, 1024)
-        _check_range("output.checkpoint_every", o.checkpoint_every, 0, 10_000_000)
-        _check_range("output.checkpoint_s", o.checkpoint_s, 0, 1e7)
+        if self.prior.online and self.prior.kind != "learned":
+            raise ConfigError("prior.online", "needs prior.kind=learned (a network to update)")
+        if self.tracking.patch_size % 2 == 0:
+            raise ConfigError("tracking.patch_size",
+                              f"must be odd, got {self.tracking.patch_size}")
+
+
+def iter_knobs(cfg: SLAMConfig):
+    """``(dotted name, value, knob metadata, section object)`` of every knob of ``cfg``."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            for g in dataclasses.fields(value):
+                yield f"{f.name}.{g.name}", getattr(value, g.name), g.metadata, value
+        elif "help" in f.metadata:
+            yield f.name, value, f.metadata, cfg
 
 
 # --- loading -----------------------------------------------------------------------------------

@@ -11,9 +11,6 @@ from neslam.field.analytic import Room, training_samples
 FIT_ITERS = 40
 MAE_NEAR_CM = 1.5
 
-pytestmark = pytest.mark.skipif(not WEIGHTS_PATH.is_file(), reason="decoder weights missing")
-
-
 def test_shipped_decoders_load_frozen_and_small():
     assert WEIGHTS_PATH.stat().st_size < 1_000_000
     field = NeuralField(FieldConfig(), torch.tensor([[0.0, 0, 0], [2, 2, 2]]))
@@ -64,8 +61,7 @@ def test_grid_only_fit_of_heldout_box_scene():
 
 def test_occupancy_variant_decoders_load():
     path = WEIGHTS_PATH.with_name("geometry_decoders_occupancy.pt")
-    if not path.is_file():
-        pytest.skip("occupancy decoder weights missing")
+    assert path.is_file(), f"shipped weights missing: {path}"
     field = NeuralField(FieldConfig(sdf=False), torch.tensor([[0.0, 0, 0], [2, 2, 2]]))
     meta = field.load_pretrained_decoders()
     assert meta["heldout"]["acc_near_pct"] > 80

@@ -139,3 +139,30 @@ def test_icp_loss_depth_image_outliers_and_errors():
         keypoint_icp_loss(uv[:, :1], d, cur, T, K)
     with pytest.raises(ShapeError):
         keypoint_icp_loss(uv, d[:5], cur, T, K)
+
+
+class _PixelDetector(torch.nn.Module):
+    """A 'detector' whose heatmap is its input: homographic adaptation must give the
+    image back, which it does only when each heatmap is unwarped with H^-1, not H."""
+
+    def forward(self, x):
+        return {"heatmap": x}
+
+
+def test_homographic_adaptation_unwarps_each_heatmap_with_the_inverse():
+    g = torch.Generator().manual_seed(0)
+    coarse = torch.rand(1, 1, 6, 8, generator=g)
+    img = torch.nn.functional.interpolate(coarse, size=(48, 64), mode="bicubic",
+                                          align_corners=False).clamp(0, 1)
+    ha = homographic_adaptation(_PixelDetector(), img, n_homographies=6,
+                                rng=np.random.default_rng(1))
+    err = (ha - img).abs().mean().item()
+    spread = (img - img.mean()).abs().mean().item()
+    # interpolation blur only; a heatmap unwarped with H lands a whole warp away
+    assert err < 0.1 * spread, (err, spread)
+    # and the warps really move the image: one of them alone, not unwarped, is far off
+    from neslam.nets.homographies import warp_homography
+
+    H = sample_homography(np.random.default_rng(1), 48, 64).to(img.dtype)
+    moved, _ = warp_homography(img, H[None])
+    assert (moved - img).abs().mean().item() > 0.3 * spread

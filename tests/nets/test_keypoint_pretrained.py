@@ -5,9 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from neslam.nets.keypoint_net import WEIGHTS, KeypointNet, keypoint_pixel_selector
-
-pytestmark = pytest.mark.skipif(not WEIGHTS.is_file(), reason="keypoint weights not built")
+from neslam.nets.keypoint_net import KeypointNet, keypoint_pixel_selector
 
 
 @pytest.fixture(scope="module")

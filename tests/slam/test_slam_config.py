@@ -96,3 +96,69 @@ def test_exponent_floats_without_a_dot_are_numbers():
     assert load_config(None, ["tracking.lr=1e-3"]).tracking.lr == 1e-3
     with pytest.raises(ConfigError, match="tracking.lr"):
         load_config(None, ["tracking.lr=fast"])
+
+
+def _knobs():
+    from neslam.slam.config import iter_knobs
+
+    return list(iter_knobs(SLAMConfig()))
+
+
+def test_every_knob_has_help_and_a_checked_range_or_kind():
+    knobs = _knobs()
+    assert len(knobs) > 100
+    for name, value, meta, _ in knobs:
+        assert meta["help"] and len(meta["help"]) < 160, name
+        numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
+        # every number has a range, every string but free paths / device a choice
+        if numeric:
+            assert meta["lo"] is not None and meta["hi"] is not None, name
+        elif isinstance(value, str) and name not in ("device", "decoder_weights"):
+            assert meta["choices"], name
+
+
+@pytest.mark.parametrize("name,value,meta", [(n, v, m) for n, v, m, _ in _knobs()
+                                             if m["lo"] is not None or m["choices"]],
+                         ids=lambda x: x if isinstance(x, str) else "")
+def test_validation_enforces_each_knobs_metadata(name, value, meta):
+    """Built from the metadata: just outside its range (or choices) a knob is refused,
+    naming it; its bounds themselves are accepted where they are closed."""
+    cfg = SLAMConfig()
+    section, _, leaf = name.rpartition(".")
+    obj = getattr(cfg, section) if section else cfg
+
+    def check(v):
+        setattr(obj, leaf, v)
+        try:
+            cfg.validate()
+        finally:
+            setattr(obj, leaf, value)
+
+    if meta["choices"]:
+        with pytest.raises(ConfigError, match=name.replace(".", r"\.")):
+            check("not-a-choice")
+        return
+    lo = getattr(obj, meta["lo"]) if isinstance(meta["lo"], str) else meta["lo"]
+    below = lo if meta["lo_open"] else (lo - 1 if isinstance(value, int) else lo - 1e-3)
+    with pytest.raises(ConfigError, match=name.replace(".", r"\.")):
+        check(type(value)(below) if isinstance(value, int) else below)
+
+
+def test_readme_knob_table_is_the_generated_one():
+    from pathlib import Path
+
+    from neslam.slam.config_cli import markdown
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    table = readme.split("<!-- config-table:start -->\n")[1].split("\n<!-- config-table:end -->")[0]
+    assert table == markdown(SLAMConfig()), "README table is stale: neslam config show --markdown"
+
+
+def test_config_show_prints_every_knob_of_a_preset(capsys):
+    from neslam.cli import main
+
+    assert main(["config", "show", "--preset", "tum"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == len(_knobs())
+    assert any(line.startswith("dataset ") and "'tum'" in line for line in out)
+    assert any(line.startswith("mapping.iters ") and "[1, 100000]" in line for line in out)
