@@ -205,6 +205,8 @@ def cases(data: Path, run: Path, base_run: Path) -> list[Case]:
     add("config value out of range", None, go + ["--set", "mapping.iters=-1"],
         msg="mapping.iters", check=_no_folder(run))
     add("unknown config key", None, go + ["--set", "mapping.nope=1"], msg="mapping.nope")
+    add("typo in a neural-field key (field.*)", None, go + ["--set", "field.sdff=1"],
+        msg="field.sdff", check=_no_folder(run))
     add("config value of the wrong type", None, go + ["--set", "tracking.lr=abc"],
         msg="tracking.lr")
     add("config file missing", None, go + ["--config", d + "/none.yaml"], msg="not found")

@@ -370,6 +370,17 @@ class SLAMConfig:
             raise ConfigError("output.eval_strat", "eval_strat + eval_surface must be >= 2")
         if self.prior.online and self.prior.kind != "learned":
             raise ConfigError("prior.online", "needs prior.kind=learned (a network to update)")
+        from neslam.field.config import FieldConfig
+
+        if not isinstance(self.field, dict):
+            raise ConfigError("field", f"must be a mapping of FieldConfig fields, got "
+                                       f"{type(self.field).__name__}")
+        try:  # field.* overrides: a typo fails here, not at the first frame
+            FieldConfig.from_dict({"seed": self.seed, **self.field})
+        except ConfigError as e:
+            raise ConfigError(f"field.{e.field}", str(e).split("': ", 1)[-1]) from None
+        except TypeError as e:
+            raise ConfigError("field", str(e)) from None
         if self.tracking.patch_size % 2 == 0:
             raise ConfigError("tracking.patch_size",
                               f"must be odd, got {self.tracking.patch_size}")

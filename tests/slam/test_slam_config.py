@@ -162,3 +162,11 @@ def test_config_show_prints_every_knob_of_a_preset(capsys):
     assert len(out) == len(_knobs())
     assert any(line.startswith("dataset ") and "'tum'" in line for line in out)
     assert any(line.startswith("mapping.iters ") and "[1, 100000]" in line for line in out)
+
+
+def test_field_overrides_are_checked_with_the_config():
+    with pytest.raises(ConfigError, match="field.sdff"):
+        load_config(None, ["field.sdff=1"])
+    with pytest.raises(ConfigError, match="field.query_chunk"):
+        load_config(None, ["field.query_chunk=0"])
+    assert load_config(None, ["field.channels=16"]).field == {"channels": 16}

@@ -325,3 +325,15 @@ def test_finish_renders_views_in_threads_with_the_same_figures(tiny_room, fast_c
         figures[threads] = map_metrics(slam, ds, mesh)
     assert figures[1]["n_views"] == 5 and np.isfinite(figures[1]["depth_l1_cm"])
     assert figures[1] == figures[2]
+
+
+def test_end_to_end_bounds_on_ate_and_the_map(tiny_room, fast_cfg, tmp_path):
+    """The whole system on the tiny room, velocity prior (no odometry to lean on): tracking
+    must beat a camera that never moves by far, and the map rendered alone must be close to
+    the room. Throwing the tracked pose away (tracking.iters=0) fails both bounds."""
+    cfg = fast_cfg("mode=sequential", "dataset=synthetic", "tracking.motion_prior=velocity",
+                   "output.mesh_views=0", "output.n_renders=0")
+    m = NeSLAM(cfg).run(open_dataset(tiny_room), tmp_path / "r")
+    t, img = m["trajectory"], m["image"]
+    assert t["ate_rmse_cm"] < 0.4 * t["static_ate_cm"], t
+    assert img["depth_l1_cm"] < 6.5 and img["psnr_db"] > 15.0, img
