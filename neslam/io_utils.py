@@ -30,6 +30,27 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def atomic_torch_save(obj, path: str | Path) -> int:
+    """``torch.save(obj)`` through :func:`atomic_write_bytes`; returns the bytes written."""
+    import io
+
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+    return buf.tell()
+
+
+def atomic_savez(path: str | Path, **arrays) -> None:
+    """``np.savez(**arrays)`` through :func:`atomic_write_bytes`."""
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
 def _json_default(o):
     if isinstance(o, np.generic):
         return o.item()

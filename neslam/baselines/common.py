@@ -159,3 +159,18 @@ def save_result(result: TrackResult, out_dir: str | Path) -> Path:
     stats["lost_indices"] = np.flatnonzero(result.lost).tolist()
     write_json_atomic(out_dir / "stats.json", stats)
     return traj
+
+
+def ratio_matches(desc_q: np.ndarray, desc_t: np.ndarray, ratio: float) -> np.ndarray:
+    """``(P, 2)`` index pairs (query, train) of binary descriptors ``(N, 32)`` uint8 passing
+    Lowe's ratio test (the ORB tracker and its window refinement share it)."""
+    if len(desc_q) < 2 or len(desc_t) < 2:
+        return np.zeros((0, 2), dtype=int)
+    import cv2
+
+    matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+    pairs = []
+    for m in matcher.knnMatch(desc_q, desc_t, k=2):
+        if len(m) == 2 and m[0].distance < ratio * m[1].distance:
+            pairs.append((m[0].queryIdx, m[0].trainIdx))
+    return np.asarray(pairs, dtype=int).reshape(-1, 2)

@@ -16,7 +16,13 @@ import cv2
 import numpy as np
 import torch
 
-from neslam.baselines.common import MotionModel, frame_usable, gray_u8, relative_motion
+from neslam.baselines.common import (
+    MotionModel,
+    frame_usable,
+    gray_u8,
+    ratio_matches,
+    relative_motion,
+)
 from neslam.data.frame import RGBDFrame
 from neslam.errors import ConfigError
 from neslam.geometry import pose_inverse, so3_exp, so3_log, transform_points, unproject
@@ -76,18 +82,6 @@ def features_with_depth(frame: RGBDFrame, orb, cfg: ORBConfig):
     K = torch.from_numpy(frame.intrinsics.matrix())
     pts = unproject(torch.from_numpy(uv[ok]), torch.from_numpy(z[ok, None]), K).numpy()
     return uv[ok], desc[ok], pts
-
-
-def ratio_matches(desc_q: np.ndarray, desc_t: np.ndarray, ratio: float) -> np.ndarray:
-    """``(P, 2)`` index pairs (query, train) passing the ratio test."""
-    if len(desc_q) < 2 or len(desc_t) < 2:
-        return np.zeros((0, 2), dtype=int)
-    matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-    pairs = []
-    for m in matcher.knnMatch(desc_q, desc_t, k=2):
-        if len(m) == 2 and m[0].distance < ratio * m[1].distance:
-            pairs.append((m[0].queryIdx, m[0].trainIdx))
-    return np.asarray(pairs, dtype=int).reshape(-1, 2)
 
 
 def pnp(pts_w: np.ndarray, uv: np.ndarray, K: np.ndarray, T_guess: np.ndarray, px: float,

@@ -12,12 +12,11 @@ import numpy as np
 import torch
 from scipy.optimize import least_squares
 
+from neslam.baselines.common import ratio_matches
 from neslam.geometry import pose_inverse, project, se3_exp, transform_points
 
 
 def _pair_matches(keyframes, ratio: float):
-    from neslam.baselines.orb import ratio_matches
-
     pairs = []
     for i in range(len(keyframes)):
         for j in range(i + 1, len(keyframes)):

@@ -11,10 +11,8 @@ Wired by the lead as ``neslam train decoders`` (``add_arguments`` / ``main``).
 from __future__ import annotations
 
 import json
-import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -142,16 +140,9 @@ def heldout_error(decoders, cfg: FieldConfig, n_rooms: int, iters: int, batch: i
 
 
 def save_atomic(obj, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; the file ships with the package
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from neslam.io_utils import atomic_torch_save
+
+    atomic_torch_save(obj, path)  # mode 0644: the file ships with the package
 
 
 def train(args) -> dict:

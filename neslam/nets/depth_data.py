@@ -9,7 +9,6 @@ flip, brightness/contrast jitter, noise preset and noise-scale jitter.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import numpy as np
 import torch
 
 from neslam.errors import DataError, ShapeError
+from neslam.io_utils import atomic_savez
 from neslam.logs import progress_bar
 
 # training and held-out scenes never share a seed
@@ -78,10 +78,7 @@ def load_bank(seeds, n_views: int, width: int = 320, height: int = 240,
         else:
             color, depth = render_scene(seed, n_views, width, height)
             if cached is not None:
-                cached.parent.mkdir(parents=True, exist_ok=True)
-                tmp = cached.with_suffix(".tmp.npz")
-                np.savez(tmp, color=color.astype(np.float16), depth=depth)
-                os.replace(tmp, cached)
+                atomic_savez(cached, color=color.astype(np.float16), depth=depth)
         colors.append(color)
         depths.append(depth)
         tags.append(np.full(len(depth), seed))

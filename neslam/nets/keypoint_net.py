@@ -256,15 +256,12 @@ class KeypointNet(nn.Module):
     def save(self, path: str | Path, meta: dict | None = None, half: bool = True) -> None:
         """Atomic save of config + state dict (+ free-form ``meta``); ``half`` stores the
         floats as float16 (shipped weights: small files), else as they are."""
-        import os
+        from neslam.io_utils import atomic_torch_save
 
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
         state = {k: v.detach().cpu().half() if half and v.is_floating_point() else v.cpu()
                  for k, v in self.state_dict().items()}
-        torch.save({"config": asdict(self.cfg), "state_dict": state, "meta": meta or {}}, tmp)
-        os.replace(tmp, path)
+        atomic_torch_save({"config": asdict(self.cfg), "state_dict": state,
+                           "meta": meta or {}}, path)
 
     @classmethod
     def load(cls, path: str | Path, device=None) -> KeypointNet:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import shlex
 import sys
 import time
@@ -211,11 +210,9 @@ def train(args) -> dict:
     }
     # plain JSON types only: the weight file must load with torch.load(weights_only=True)
     meta = json.loads(json.dumps(meta, default=float))
-    out_path = Path(args.out)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(out_path.name + ".tmp")
-    torch.save(net.checkpoint(meta), tmp)
-    os.replace(tmp, out_path)
+    from neslam.io_utils import atomic_torch_save
+
+    atomic_torch_save(net.checkpoint(meta), Path(args.out))
     return meta
 
 

@@ -10,7 +10,6 @@ written atomically: load only checkpoints of your own runs.
 
 from __future__ import annotations
 
-import io
 import os
 import random
 from pathlib import Path
@@ -19,7 +18,7 @@ import numpy as np
 import torch
 
 from neslam.errors import DataError
-from neslam.io_utils import atomic_write_bytes
+from neslam.io_utils import atomic_torch_save
 
 FORMAT = 1
 CHECKPOINT = "checkpoint.pt"
@@ -60,10 +59,7 @@ def save_checkpoint(slam, path: str | Path, next_frame: int, dataset: dict) -> i
         "rng": rng_states(slam.device),
         "parts": {name: getattr(slam, name, None) for name in PARTS},
     }
-    buf = io.BytesIO()
-    torch.save(data, buf)
-    atomic_write_bytes(path, buf.getvalue())
-    return buf.tell()
+    return atomic_torch_save(data, path)
 
 
 def load_checkpoint(path: str | Path, map_location=None) -> dict:
