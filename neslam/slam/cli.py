@@ -104,11 +104,10 @@ def main(args: argparse.Namespace) -> int:
 
 def _resume(args: argparse.Namespace) -> int:
     """``neslam run --resume RUN``: reopen the run's frames and continue from its checkpoint."""
-    from neslam.data import open_dataset
     from neslam.errors import NeslamError, OutputError, RunInterrupted
     from neslam.slam.config import load_config
     from neslam.slam.outputs import RUN_FILE, RunFolder
-    from neslam.slam.system import NeSLAM
+    from neslam.slam.system import NeSLAM, reopen_dataset
 
     given = [f"--{k.replace('_', '-')}" for k in ("config", "out", "device", "seed",
                                                    "max_frames", "resolution")
@@ -123,9 +122,7 @@ def _resume(args: argparse.Namespace) -> int:
     ds = info.get("dataset") or {}
     if not ds.get("root"):
         raise OutputError(f"{RUN_FILE} does not say which dataset the run used", root)
-    res = ds.get("resolution")
-    dataset = open_dataset(ds["root"], resolution=tuple(res) if res else None,
-                           stride=ds.get("stride") or 1, max_frames=ds.get("max_frames"))
+    dataset = reopen_dataset(ds)
     slam = NeSLAM(load_config(root / "config.yaml"))
     slam.command = getattr(args, "argv", None)
     print(f"neslam run: resuming {root} at frame {info.get('frames_done', 0)} of "

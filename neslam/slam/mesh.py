@@ -145,3 +145,15 @@ def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
     colors = np.concatenate([(rgb * 255 + 0.5).astype(np.uint8),
                              np.full((len(rgb), 1), 255, np.uint8)], axis=1)
     return trimesh.Trimesh(vertices=verts, faces=faces, vertex_colors=colors, process=False)
+
+
+def mesh_from_config(field, keyframes, cfg, voxel: float | None = None,
+                     stats: dict | None = None) -> trimesh.Trimesh:
+    """:func:`extract_mesh` with a run's ``SLAMConfig`` settings (``mesh.*``, the finish's
+    threads); ``voxel`` overrides ``mesh.voxel``."""
+    from neslam.slam.threads import thread_count
+
+    m = cfg.mesh
+    return extract_mesh(field, keyframes, m.voxel if voxel is None else voxel, m.cull,
+                        m.depth_tol, m.chunk, m.free_space_tol, m.min_component, stats,
+                        threads=thread_count(cfg.output.threads))

@@ -18,21 +18,16 @@ def main(args: argparse.Namespace) -> int:
     from neslam.errors import ConfigError
     from neslam.io_utils import atomic_write_bytes
     from neslam.slam.checkpoint import SavedRun
-    from neslam.slam.mesh import extract_mesh
+    from neslam.slam.mesh import mesh_from_config
     from neslam.slam.system import check_device
-    from neslam.slam.threads import thread_count
 
     check_device(args.device)
     run = SavedRun(args.run, args.device)
-    m = run.cfg.mesh
-    voxel = m.voxel if args.voxel is None else args.voxel
+    voxel = run.cfg.mesh.voxel if args.voxel is None else args.voxel
     if not 1e-3 <= voxel <= 10:
         raise ConfigError("voxel", f"must be in [0.001, 10] metres, got {voxel}")
     out = Path(args.out) if args.out else run.root / f"mesh_{voxel:.3f}.ply"
-    stats: dict = {}
-    mesh = extract_mesh(run.field, run.state.keyframes, voxel, m.cull, m.depth_tol, m.chunk,
-                        m.free_space_tol, m.min_component, stats,
-                        threads=thread_count(run.cfg.output.threads))
+    mesh = mesh_from_config(run.field, run.state.keyframes, run.cfg, voxel)
     atomic_write_bytes(out, mesh.export(file_type="ply"))
     print(f"{out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces (voxel {voxel} m)")
     return 0

@@ -371,6 +371,20 @@ def map_metrics(slam, dataset, mesh) -> dict:
     return res
 
 
+def render_unguided(field, T_wc, intrinsics, cfg) -> dict:
+    """The map alone seen from ``T_wc (4, 4)`` with a run's settings: colour ``(H, W, 3)``,
+    depth and uncertainty ``(H, W)`` (tensors), coarse-to-fine without any depth prior
+    (``output.eval_passes`` passes of ``output.render_strat + render_surface`` samples)."""
+    import torch
+
+    from neslam.render import render_image
+
+    r, o = cfg.render, cfg.output
+    return render_image(field, torch.as_tensor(T_wc).float(), intrinsics, r.near, r.far,
+                        chunk=o.render_chunk, n_strat=o.render_strat,
+                        n_surface=o.render_surface, prior_passes=o.eval_passes)
+
+
 def render_frames(slam, dataset) -> dict:
     """The ``output.n_renders`` frames: the map rendered alone into ``renders/`` and the
     frame's depth prior into ``priors/`` (every ``output.render_step``-th pixel), and the
@@ -392,9 +406,7 @@ def render_frames(slam, dataset) -> dict:
     def render(i):  # in a worker thread
         frame = dataset[i]
         T = st.poses[pos_of[i]].float()
-        img = render_image(slam.field, T, frame.intrinsics.subsample(o.render_step), r.near,
-                           r.far, chunk=o.render_chunk, n_strat=o.render_strat,
-                           n_surface=o.render_surface, prior_passes=o.eval_passes)
+        img = render_unguided(slam.field, T, frame.intrinsics.subsample(o.render_step), cfg)
         D, S = (torch.as_tensor(v).float() for v in slam.depth_prior(frame))
         g = render_image(slam.field, T, frame.intrinsics.subsample(s), r.near, r.far,
                          chunk=o.render_chunk, prior_depth=D[c::s, c::s],
@@ -446,20 +458,24 @@ def mesh_view_poses(poses: list, mesh, n: int) -> list[np.ndarray]:
     return views[:n]
 
 
-def stopped_metrics(slam, dataset, gt: np.ndarray, wall: float, status: str,
-                    error: BaseException) -> dict:
-    """metrics.json of a run that stopped early: what ran (its trajectory against GT, the
-    tracking record, the timings); the map figures need the finish (``--resume``)."""
+def _run_record(slam, dataset, status: str) -> dict:
+    """What every metrics.json holds, finished or not: status, dataset, tracking failures,
+    keyframes and skipped or handed-over mapping turns."""
+    st = slam.state
+    return {"status": status, "dataset": str(getattr(dataset, "root", "")),
+            "kind": slam.cfg.dataset, "errors": {},
+            "tracking": {"failures": len(st.failures),
+                         "failed_frames": [[i, r] for i, r in st.failures]},
+            "mapping": {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
+                        "handed_over": [list(h) for h in st.handed_over]}}
+
+
+def _add_trajectory_metrics(metrics: dict, slam, dataset, gt: np.ndarray) -> np.ndarray:
+    """``metrics["trajectory"]`` of the poses so far against GT (where >= 3 frames have GT);
+    returns the frames' has-GT mask."""
     import torch
 
     st = slam.state
-    metrics: dict = {"status": status, "error": f"{type(error).__name__}: {error}",
-                     "dataset": str(getattr(dataset, "root", "")), "kind": slam.cfg.dataset,
-                     "frames_done": len(st.poses), "frames": len(dataset), "errors": {}}
-    metrics["tracking"] = {"failures": len(st.failures),
-                           "failed_frames": [[i, r] for i, r in st.failures]}
-    metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
-                          "handed_over": [list(h) for h in st.handed_over]}
     have_gt = np.isfinite(gt.reshape(len(gt), -1)).all(1)
     if have_gt.sum() >= 3 and len(st.poses) >= 3:
         try:
@@ -468,6 +484,17 @@ def stopped_metrics(slam, dataset, gt: np.ndarray, wall: float, status: str,
                 rpe_delta=min(30, len(st.poses) - 1))
         except Exception as e:  # noqa: BLE001
             metrics["errors"]["trajectory"] = f"{type(e).__name__}: {e}"
+    return have_gt
+
+
+def stopped_metrics(slam, dataset, gt: np.ndarray, wall: float, status: str,
+                    error: BaseException) -> dict:
+    """metrics.json of a run that stopped early: what ran (its trajectory against GT, the
+    tracking record, the timings); the map figures need the finish (``--resume``)."""
+    metrics = _run_record(slam, dataset, status)
+    metrics.update(error=f"{type(error).__name__}: {error}",
+                   frames_done=len(slam.state.poses), frames=len(dataset))
+    _add_trajectory_metrics(metrics, slam, dataset, gt)
     if getattr(slam, "mapper", None) is not None:
         metrics["timing"] = slam.timings(wall)
     return metrics
@@ -479,33 +506,26 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     Each part is guarded on its own: a failed mesh or metric is recorded in metrics.json
     (``errors``) and the others are still written, so a run always leaves a complete folder.
     """
-    import torch
     import trimesh
 
     from neslam.slam.map_eval import mesh_floaters
-    from neslam.slam.mesh import extract_mesh
+    from neslam.slam.mesh import mesh_from_config
 
     cfg, st, out = slam.cfg, slam.state, slam.out
     t0 = time.perf_counter()
     parts: dict = {}  # seconds of each part of the finish
-    metrics: dict = {"status": "finished", "dataset": str(getattr(dataset, "root", "")),
-                     "kind": cfg.dataset, "mapping_only": cfg.mapping_only, "errors": {}}
-    metrics["tracking"] = {
-        "failures": len(st.failures),
-        "failed_frames": [[i, r] for i, r in st.failures],
-        "lr": cfg.tracking_lr(),  # random pixels; keypoints at lr x keypoint_lr_scale
-        "keypoint_lr_scale": cfg.tracking.keypoint_lr_scale,
-        "selector": cfg.tracking.selector,
-        "motion_prior": cfg.tracking.motion_prior,
-    }
+    metrics = _run_record(slam, dataset, "finished")
+    metrics["mapping_only"] = cfg.mapping_only
+    metrics["tracking"].update(
+        lr=cfg.tracking_lr(),  # random pixels; keypoints at lr x keypoint_lr_scale
+        keypoint_lr_scale=cfg.tracking.keypoint_lr_scale, selector=cfg.tracking.selector,
+        motion_prior=cfg.tracking.motion_prior)
     if getattr(slam, "odometry", None) is not None:
         metrics["tracking"]["odometry_failed_frames"] = list(slam.odometry.failures)
         metrics["tracking"]["odometry_s"] = slam.odometry.seconds
     if getattr(slam, "keypoints", None) is not None:
         metrics["tracking"]["keypoints"] = slam.keypoints.summary()
-    metrics["mapping"] = {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
-                          "handed_over": [list(h) for h in st.handed_over],
-                          "window": cfg.window(), "prior_online_updates": st.prior_updates}
+    metrics["mapping"].update(window=cfg.window(), prior_online_updates=st.prior_updates)
     ms = getattr(getattr(slam, "mapper", None), "stats", None)
     if ms is not None:
         metrics["mapping"].update(rolled_back_calls=ms.rolled_back,
@@ -521,10 +541,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         stats: dict = {}
         with _timed(parts, "mesh"):
             try:
-                mesh = extract_mesh(slam.field, st.keyframes, cfg.mesh.voxel, cfg.mesh.cull,
-                                    cfg.mesh.depth_tol, cfg.mesh.chunk, cfg.mesh.free_space_tol,
-                                    cfg.mesh.min_component, stats,
-                                    threads=thread_count(cfg.output.threads))
+                mesh = mesh_from_config(slam.field, st.keyframes, cfg, stats=stats)
             except Exception as e:  # noqa: BLE001 - recorded, the rest of the outputs still matter
                 metrics["errors"]["mesh"] = f"{type(e).__name__}: {e}"
         out.write_mesh(mesh)
@@ -553,14 +570,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
             except Exception as e:  # noqa: BLE001
                 metrics["errors"]["renders"] = f"{type(e).__name__}: {e}"
 
-    have_gt = np.isfinite(gt.reshape(len(gt), -1)).all(1)
-    if have_gt.sum() >= 3 and len(st.poses) >= 3:
-        try:
-            metrics["trajectory"] = trajectory_metrics(
-                dataset.timestamps(), gt, np.asarray(st.stamps), torch.stack(st.poses).numpy(),
-                rpe_delta=min(30, len(st.poses) - 1))
-        except Exception as e:  # noqa: BLE001
-            metrics["errors"]["trajectory"] = f"{type(e).__name__}: {e}"
+    have_gt = _add_trajectory_metrics(metrics, slam, dataset, gt)
     gt_mesh = Path(getattr(dataset, "root", "")) / "mesh.ply"
     if gt_mesh.is_file() and len(mesh.faces) and have_gt.any():
         with _timed(parts, "reconstruction"):

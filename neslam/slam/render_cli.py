@@ -54,9 +54,8 @@ def main(args: argparse.Namespace) -> int:
     import numpy as np
 
     from neslam.errors import ConfigError
-    from neslam.render import render_image
     from neslam.slam.checkpoint import SavedRun
-    from neslam.slam.outputs import RunFolder
+    from neslam.slam.outputs import RunFolder, render_unguided
     from neslam.slam.system import check_device
 
     if args.step < 1:
@@ -71,13 +70,10 @@ def main(args: argparse.Namespace) -> int:
             sorted({done[int(p)] for p in np.linspace(0, len(done) - 1, min(3, len(done)))})
         views = [(f"frame_{i:05d}", run.pose_of(i)) for i in frames]
     out = RunFolder(Path(args.out) if args.out else run.root / "rendered")
-    r, o = run.cfg.render, run.cfg.output
     intr = run.intrinsics.subsample(args.step)
     for name, T in views:
-        img = render_image(run.field, T.float(), intr, r.near, r.far, chunk=o.render_chunk,
-                           n_strat=o.render_strat, n_surface=o.render_surface,
-                           prior_passes=o.eval_passes)
+        img = render_unguided(run.field, T, intr, run.cfg)
         paths = out.write_render(0, *(img[k].cpu().numpy() for k in ("color", "depth", "std")),
-                                 max_depth=r.far, stem=name)
+                                 max_depth=run.cfg.render.far, stem=name)
         print(f"{name}: " + ", ".join(str(p) for p in paths))
     return 0

@@ -33,16 +33,11 @@ def _img(data: bytes, alt: str, cls: str = "") -> str:
 
 def _open_frames(info: dict):
     """The run's dataset, reopened from run.json (None where it is gone)."""
-    from neslam.data import open_dataset
     from neslam.errors import NeslamError
+    from neslam.slam.system import reopen_dataset
 
-    ds = info.get("dataset") or {}
-    if not ds.get("root"):
-        return None
     try:
-        res = ds.get("resolution")
-        return open_dataset(ds["root"], resolution=tuple(res) if res else None,
-                            stride=ds.get("stride") or 1, max_frames=ds.get("max_frames"))
+        return reopen_dataset(info.get("dataset") or {})
     except (NeslamError, OSError):
         return None
 

@@ -158,27 +158,19 @@ class SLAM:
 
     def mesh(self, voxel: float | None = None):
         """The map's mesh (a ``trimesh.Trimesh``, world frame, vertex colours)."""
-        from neslam.slam.mesh import extract_mesh
-        from neslam.slam.threads import thread_count
+        from neslam.slam.mesh import mesh_from_config
 
         self._settled()
-        m = self.cfg.mesh
-        return extract_mesh(self.engine.field, self.engine.state.keyframes,
-                            m.voxel if voxel is None else voxel, m.cull, m.depth_tol, m.chunk,
-                            m.free_space_tol, m.min_component,
-                            threads=thread_count(self.cfg.output.threads))
+        return mesh_from_config(self.engine.field, self.engine.state.keyframes, self.cfg, voxel)
 
     def render(self, pose, step: int = 1) -> dict:
         """Colour ``(H, W, 3)``, depth and uncertainty ``(H, W)`` (numpy) of the map alone,
         seen from camera-to-world ``pose (4, 4)`` on every ``step``-th pixel."""
-        from neslam.render import render_image
+        from neslam.slam.outputs import render_unguided
 
         self._settled()
-        r, o = self.cfg.render, self.cfg.output
-        img = render_image(self.engine.field, torch.as_tensor(np.asarray(pose)).float(),
-                           self.intrinsics.subsample(step), r.near, r.far,
-                           chunk=o.render_chunk, n_strat=o.render_strat,
-                           n_surface=o.render_surface, prior_passes=o.eval_passes)
+        img = render_unguided(self.engine.field, np.asarray(pose), self.intrinsics.subsample(step),
+                              self.cfg)
         return {k: img[k].cpu().numpy() for k in ("color", "depth", "std")}
 
     def save(self, out_dir: str | Path, overwrite: bool = False) -> Path:

@@ -110,6 +110,17 @@ def dataset_info(dataset: RGBDDataset) -> dict:
             "first_stamp": _stamp(stamps[0]), "last_stamp": _stamp(stamps[-1])}
 
 
+def reopen_dataset(info: dict) -> RGBDDataset:
+    """The frames :func:`dataset_info` described, opened again (``--resume``, the report)."""
+    from neslam.data import open_dataset
+
+    if not info.get("root"):
+        raise DataError("the run does not say which dataset it used")
+    res = info.get("resolution")
+    return open_dataset(info["root"], resolution=tuple(res) if res else None,
+                        stride=info.get("stride") or 1, max_frames=info.get("max_frames"))
+
+
 def _stamp(t: float) -> float | None:
     return round(float(t), 6) if np.isfinite(t) else None
 
@@ -480,10 +491,7 @@ class NeSLAM:
         mapper has finished every queued job, so that nothing moves while it is saved)."""
         from neslam.slam.checkpoint import checkpoint_path, save_checkpoint
 
-        with self._cond:
-            while self.state.mapped < self.state.queued and not self._worker_error:
-                self._cond.wait(timeout=1.0)
-        if self._worker_error:
+        if not self._mapper_idle():
             return False
         t = time.perf_counter()
         nbytes = save_checkpoint(self, checkpoint_path(self.out.root), self._next_frame,
@@ -589,13 +597,17 @@ class NeSLAM:
             raise self._worker_error[0]
         self._at_boundary, self._next_frame = True, i + 1
 
-    def _wait_for_mapper(self) -> None:
-        """Until the mapper has finished every queued job (parallel mode), so that the map
-        holds still; re-raises its fault."""
+    def _mapper_idle(self) -> bool:
+        """Wait until the mapper has finished every queued job (parallel mode), so that the
+        map holds still; False where it failed instead."""
         with self._cond:
             while self.state.mapped < self.state.queued and not self._worker_error:
                 self._cond.wait(timeout=1.0)
-        if self._worker_error:
+        return not self._worker_error
+
+    def _wait_for_mapper(self) -> None:
+        """:meth:`_mapper_idle`, re-raising the mapper's fault."""
+        if not self._mapper_idle():
             raise self._worker_error[0]
 
     def _close_loop(self) -> None:
