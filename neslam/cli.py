@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "render": ("neslam.slam.render_cli", "render colour, depth and uncertainty from a run's map"),
     "mesh": ("neslam.slam.mesh_cli", "extract a run's mesh again (any voxel size)"),
     "report": ("neslam.slam.report", "write a run folder's report.html (offline, one file)"),
+    "view": ("neslam.slam.view_cli", "show a run in the web viewer (needs neslam[viewer])"),
     "train": ("neslam.train_cli", "train a network shipped with neslam"),
     "config": ("neslam.slam.config_cli", "show every config knob: value, range, unit, help"),
 }

@@ -25,6 +25,8 @@ class RGBDFrame:
         timestamp: seconds (for synthetic/ScanNet/Replica frames: index / fps).
         index: position in the dataset after stride/max-frames.
         depth_clean: ``(H, W)`` noise-free depth where the dataset has it (synthetic scenes).
+        image_mask: ``(H, W)`` bool, False where the pixel holds no image (outside the
+            undistorted image); None = every pixel holds image.
     """
 
     color: np.ndarray
@@ -34,6 +36,7 @@ class RGBDFrame:
     timestamp: float = 0.0
     index: int = 0
     depth_clean: np.ndarray | None = None
+    image_mask: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         H, W = self.intrinsics.height, self.intrinsics.width
@@ -41,6 +44,9 @@ class RGBDFrame:
             raise ShapeError(f"frame {self.index}: color {self.color.shape} != {(H, W, 3)}")
         if self.depth.shape != (H, W):
             raise ShapeError(f"frame {self.index}: depth {self.depth.shape} != {(H, W)}")
+        if self.image_mask is not None and self.image_mask.shape != (H, W):
+            raise ShapeError(f"frame {self.index}: image_mask {self.image_mask.shape} != "
+                             f"{(H, W)}")
         if self.pose is not None and self.pose.shape != (4, 4):
             raise ShapeError(f"frame {self.index}: pose {self.pose.shape} != (4, 4)")
 
@@ -154,6 +160,12 @@ def resize_frame(frame: RGBDFrame, width: int, height: int) -> RGBDFrame:
     clean = None
     if frame.depth_clean is not None:
         clean = cv2.resize(frame.depth_clean, (width, height), interpolation=cv2.INTER_NEAREST)
+    mask = None
+    if frame.image_mask is not None:
+        # a pixel holds image only where all of its source pixels did (area resize < 1)
+        area = cv2.resize(frame.image_mask.astype(np.float32), (width, height),
+                          interpolation=cv2.INTER_AREA)
+        mask = area > 1.0 - 1e-6
     return RGBDFrame(
         color=color.astype(np.float32),
         depth=depth.astype(np.float32),
@@ -162,4 +174,5 @@ def resize_frame(frame: RGBDFrame, width: int, height: int) -> RGBDFrame:
         timestamp=frame.timestamp,
         index=frame.index,
         depth_clean=clean,
+        image_mask=mask,
     )

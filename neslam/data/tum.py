@@ -249,6 +249,7 @@ class TUMDataset(RGBDDataset):
         self._items = items
         self._finalize()
         self._maps = None
+        self._mask = None
 
     # --- metadata without loading images ----------------------------------------------
     def timestamps(self) -> np.ndarray:
@@ -294,6 +295,16 @@ class TUMDataset(RGBDDataset):
             self._maps = undistort_maps(self.native_intrinsics)
         return cv2.remap(img, *self._maps, interpolation, borderMode=cv2.BORDER_CONSTANT)
 
+    def _image_mask(self) -> np.ndarray | None:
+        """``(H, W)`` bool: the undistorted pixels whose source lies inside the image."""
+        if not self.native_intrinsics.has_distortion:
+            return None
+        if self._mask is None:
+            intr = self.native_intrinsics
+            ones = np.ones((intr.height, intr.width), np.float32)
+            self._mask = self._undistort(ones, cv2.INTER_LINEAR) > 1.0 - 1e-6
+        return self._mask
+
     def _load(self, item: _Item, index: int) -> RGBDFrame:
         intr: Intrinsics = self.native_intrinsics
         color = read_color(item.rgb)
@@ -317,6 +328,7 @@ class TUMDataset(RGBDDataset):
             timestamp=item.stamp,
             index=index,
             depth_clean=clean,
+            image_mask=self._image_mask(),
         )
 
 

@@ -11,7 +11,8 @@ from pathlib import Path
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("data", nargs="?",
-                   help="dataset folder (TUM, Replica/NICE-SLAM or ScanNet layout)")
+                   help="dataset folder (TUM, Replica/NICE-SLAM or ScanNet layout), or "
+                        "realsense://[SERIAL] for a live camera (needs neslam[realsense])")
     p.add_argument("--config", help="YAML config; default: the shipped preset of the dataset kind "
                    "(neslam/configs/slam/<kind>.yaml)")
     p.add_argument("--out", help="run folder (default: runs/slam/<data name>-<time>)")
@@ -29,6 +30,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-frames", type=int, help="use only the first N frames")
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
     p.add_argument("--resolution", help="WIDTHxHEIGHT to resize frames to, e.g. 320x240")
+    p.add_argument("--viewer", action="store_true",
+                   help="serve a live web view of the run (camera path, keyframes, current "
+                        "frame, map; needs neslam[viewer]) and print its URL")
+    p.add_argument("--viewer-port", type=int, default=8080,
+                   help="first port the viewer tries (the next free one is taken)")
+    p.add_argument("--viewer-wait", action="store_true",
+                   help="keep the viewer serving after the run until Ctrl-C")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--sequential", dest="mode", action="store_const", const="sequential",
                       help="track then map each frame in one thread")
@@ -65,6 +73,10 @@ def main(args: argparse.Namespace) -> int:
         return _resume(args)
     if not args.data:
         raise ConfigError("data", "give a dataset folder, or --resume RUN")
+    from neslam.data.realsense import is_realsense
+
+    if is_realsense(args.data):
+        return _run_live(args)
     from neslam.data import open_dataset
     from neslam.slam.config import load_config
     from neslam.slam.system import NeSLAM, dataset_kind
@@ -93,13 +105,80 @@ def main(args: argparse.Namespace) -> int:
     slam.command = getattr(args, "argv", None)
     print(f"neslam run: {len(dataset)} frames of {args.data} ({kind}), config "
           f"{path or 'defaults'}, out {out}")
+    _attach_viewer(slam, dataset, args)
     try:
         metrics = slam.run(dataset, out, overwrite=args.overwrite)
     except RunInterrupted as e:
         print(f"neslam run: {e}", file=sys.stderr)
         return 130
+    finally:
+        _close_viewer(slam, args)
     print(json.dumps(summary(metrics), indent=2))
     return 0
+
+
+def _run_live(args: argparse.Namespace) -> int:
+    """``neslam run realsense://[SERIAL]``: track a live camera through :class:`neslam.SLAM`
+    until Ctrl-C or ``--max-frames``, then save the run folder."""
+    from neslam.data.frame import resize_frame
+    from neslam.data.realsense import RealSenseSource
+    from neslam.logs import progress_bar
+    from neslam.slam.config import load_config
+    from neslam.slam.stream import SLAM
+
+    resolution = parse_resolution(args.resolution)
+    overrides = list(args.overrides) + [f"seed={args.seed}"] * (args.seed is not None)
+    if args.device:
+        overrides.append(f"device={args.device}")
+    if args.mode:
+        overrides.append(f"mode={args.mode}")
+    # a hand-held real camera at 30 fps, like TUM's: its preset, until one is measured here
+    path = args.config or default_config_path("tum")
+    cfg = load_config(path, overrides)
+    source = RealSenseSource.open(args.data, max_frames=args.max_frames)
+    intr = source.intrinsics if resolution is None else source.intrinsics.resize(*resolution)
+    out = Path(args.out) if args.out else (
+        Path("runs") / "slam" / f"realsense-{time.strftime('%Y%m%d-%H%M%S')}")
+    print(f"neslam run: live {args.data} at {intr.width}x{intr.height}, config {path}, "
+          f"out {out} (Ctrl-C ends the run)")
+    n = 0
+    with SLAM(cfg, intr) as slam:
+        try:
+            for frame in progress_bar(source, desc="neslam run", unit="frame"):
+                if resolution is not None:
+                    frame = resize_frame(frame, *resolution)
+                slam.track(frame.color, frame.depth, frame.timestamp)
+                n += 1
+        except KeyboardInterrupt:
+            print("neslam run: stopped by Ctrl-C", file=sys.stderr)
+        finally:
+            source.close()
+        if n:
+            slam.save(out)
+    print(f"neslam run: {n} frames tracked" + (f", saved to {out}" if n else ""))
+    return 0
+
+
+def _attach_viewer(slam, dataset, args) -> None:
+    if not getattr(args, "viewer", False):
+        return
+    from neslam.slam.viewer import LiveViewer
+
+    slam.viewer = LiveViewer(dataset.intrinsics, args.viewer_port, gt=dataset.gt_poses())
+
+
+def _close_viewer(slam, args) -> None:
+    viewer = slam.viewer
+    if viewer is None:
+        return
+    if getattr(args, "viewer_wait", False):
+        print(f"neslam viewer: still at {viewer.view.url}; Ctrl-C to close", flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+    viewer.view.close()
 
 
 def _resume(args: argparse.Namespace) -> int:

@@ -247,6 +247,17 @@ class MappingConfig:
         512, "rays per iteration whose samples get the SDF supervision", lo=0, hi=10_000_000)
     sdf_samples: int = knob(
         16, "extra uniform samples per such ray in [near, D + band]", lo=0, hi=10_000)
+    hole_rays: int = knob(
+        0, "rays per colour-stage iteration from pixels without depth: their colour, placed near "
+        "the nearest measured depth",
+        lo=0, hi=10_000_000)
+    hole_std: float = knob(
+        0.1, "those rays sample N(nearest pixel's depth, this^2) and take it as their S",
+        unit="m", lo=0, hi=10, lo_open=True)
+    hole_strat: int = knob(8, "stratified samples per such ray", lo=0, hi=1024)
+    hole_surface: int = knob(8, "samples per such ray around its filled depth", lo=1, hi=1024)
+    hole_depth_weight: float = knob(
+        0.1, "weight of those rays' depth NLL against the nearest pixel's depth", lo=0, hi=100)
     min_render_std: float = knob(
         0.05, "floor on the rendered S inside the depth NLL", unit="m", lo=0, hi=10)
     bounds_margin: float = knob(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from neslam.geometry import Intrinsics, in_frustum, transform_points, unproject, world_to_pixels
@@ -26,6 +27,7 @@ class Keyframe:
     std: torch.Tensor
     pose: torch.Tensor
     intrinsics: Intrinsics
+    image_mask: torch.Tensor | None = None  # (H, W) bool, False outside the undistorted image
 
     def __post_init__(self) -> None:
         # flat indices of pixels with a depth prior: mapping samples P_t of these
@@ -34,6 +36,38 @@ class Keyframe:
     @property
     def n_valid(self) -> int:
         return int(self.valid_idx.numel())
+
+    def holes(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat indices ``(M,)`` of the pixels without a depth prior that hold image content,
+        and the depth ``(M,)`` of the nearest pixel with one (computed once, on first use)."""
+        cached = getattr(self, "_holes", None)
+        if cached is None:
+            cached = self._holes = hole_fill(self.depth, self.color, self.image_mask)
+        return cached
+
+
+def hole_fill(depth: torch.Tensor, color: torch.Tensor, image_mask: torch.Tensor | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixels of ``depth (H, W)`` without depth (0) that hold image (``image_mask (H, W)``;
+    without one, those whose ``color (H, W, 3)`` is not exactly black), as flat indices
+    ``(M,)``, and the depth of the nearest pixel with depth ``(M,)`` (a nearest fill)."""
+    from scipy.ndimage import distance_transform_edt
+
+    d = depth.detach().cpu().numpy()
+    have = d > 0
+    if image_mask is not None:
+        shows = image_mask.detach().cpu().numpy().astype(bool)
+    else:
+        shows = color.detach().cpu().numpy().max(-1) > 0
+    hole = ~have & shows
+    empty = torch.zeros(0, dtype=torch.long, device=depth.device)
+    if not have.any() or not hole.any():
+        return empty, torch.zeros(0, dtype=depth.dtype, device=depth.device)
+    iy, ix = distance_transform_edt(~have, return_distances=False, return_indices=True)
+    idx = np.flatnonzero(hole)
+    fill = d[iy.reshape(-1)[idx], ix.reshape(-1)[idx]]
+    return (torch.from_numpy(idx).to(depth.device),
+            torch.from_numpy(np.ascontiguousarray(fill)).to(depth.device, depth.dtype))
 
 
 def frame_points(kf: Keyframe, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

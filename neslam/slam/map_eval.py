@@ -64,13 +64,18 @@ class MapEvaluator:
         return {k: r[k].cpu().numpy().astype(np.float64) for k in ("color", "depth", "std")}
 
     def view(self, index: int, T_wc: np.ndarray, intrinsics, color: np.ndarray,
-             ref_depth: np.ndarray, rendered: dict | None = None) -> dict:
+             ref_depth: np.ndarray, rendered: dict | None = None,
+             image_mask: np.ndarray | None = None) -> dict:
         """Score the field (and cast the mesh) at ``T_wc`` against the frame's colour
         ``(H, W, 3)`` and reference depth ``(H, W)`` (0 = none); returns the render (empty
-        without a field). ``rendered``: this view's :meth:`render`, when already made."""
+        without a field). ``rendered``: this view's :meth:`render`, when already made.
+        ``image_mask (H, W)``: PSNR only over the pixels that hold image (the undistorted
+        image's border holds none)."""
         s, o = self.step, self.step // 2
         intr = intrinsics.subsample(s)
         col = np.asarray(color, dtype=np.float64)[o::s, o::s]
+        shows = (np.ones(col.shape[:2], bool) if image_mask is None
+                 else np.asarray(image_mask, dtype=bool)[o::s, o::s])
         ref = np.nan_to_num(np.asarray(ref_depth, dtype=np.float64))[o::s, o::s]
         have = ref > 0
         self.sums["ref"] += int(have.sum())
@@ -80,7 +85,7 @@ class MapEvaluator:
             e, n = _abs_err_cm(out["depth"], ref, have)
             self.sums["field"][0] += e
             self.sums["field"][1] += n
-            self.psnrs.append(psnr(np.clip(out["color"], 0, 1), col))
+            self.psnrs.append(psnr(np.clip(out["color"], 0, 1)[shows], col[shows]))
         if self._ray is not None:
             md = render_mesh_depth(self.mesh, np.asarray(T_wc, dtype=np.float64), intr,
                                    self._ray)

@@ -91,6 +91,38 @@ def sample_window_rays(window: list[Keyframe], n: int, generator=None,
                     torch.cat(col))
 
 
+def sample_window_holes(window: list[Keyframe], n: int, std: float,
+                        generator=None) -> RayBatch | None:
+    """``n`` rays drawn uniformly among the window's pixels without depth that hold image
+    content (:meth:`Keyframe.holes`), their depth the nearest pixel's and their std ``std``;
+    None when the window has none."""
+    holes = [kf.holes() for kf in window]
+    counts = torch.tensor([int(h[0].numel()) for h in holes])
+    total = int(counts.sum())
+    if total == 0 or n <= 0:
+        return None
+    cum = torch.cumsum(counts, 0)
+    g = torch.randint(total, (n,), generator=generator)
+    which = torch.searchsorted(cum, g, right=True)
+    offset = g - (cum[which] - counts[which])
+    o_all, d_all, dep, col = [], [], [], []
+    for k in torch.unique(which).tolist():
+        kf, (idx, fill) = window[k], holes[k]
+        sel = offset[which == k].to(idx.device)
+        pix = idx[sel]
+        W = kf.intrinsics.width
+        uv = torch.stack([pix % W, pix // W], -1).to(kf.pose.dtype)
+        K = kf.intrinsics.matrix_tensor(kf.pose.device, kf.pose.dtype)
+        o, d = pixel_rays(uv[None], K, kf.pose[None])
+        o_all.append(o[0])
+        d_all.append(d[0])
+        dep.append(fill[sel])
+        col.append(kf.color.reshape(-1, 3)[pix])
+    depth = torch.cat(dep)
+    return RayBatch(torch.cat(o_all), torch.cat(d_all), depth, torch.full_like(depth, std),
+                    torch.cat(col))
+
+
 def projective_sdf_target(t: torch.Tensor, depth: torch.Tensor, band: float,
                           truncation: float) -> tuple[torch.Tensor, torch.Tensor]:
     """SDF target and mask ``(P, K)`` at ray samples ``t`` from the observed depth ``(P,)``.
@@ -207,9 +239,25 @@ class Mapper:
         loss, parts, _ = self._loss(rays, stage)
         return loss, parts
 
-    def _loss(self, rays: RayBatch, stage: str, with_pose: bool = False):
+    def _hole_loss(self, holes: RayBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Colour L1 and depth NLL of rays from pixels without depth (:func:`sample_window_holes`):
+        the colour the sensor saw where it measured no depth, placed near the nearest measured
+        depth with a wide S, so the map renders something there instead of empty space."""
+        r, m = self.cfg.render, self.cfg.mapping
+        near = torch.full((len(holes),), r.near, device=holes.depth.device)
+        t = sample_along_rays(near, torch.full_like(near, r.far), m.hole_strat, m.hole_surface,
+                              prior_depth=holes.depth, prior_std=holes.std,
+                              generator=self.gen_dev, perturb=True)
+        q = query_samples(self.field, holes.origins, holes.dirs, t, "color")
+        out = composite(self.field, q, t, holes.dirs, "color")
+        v_min = m.min_render_std ** 2
+        l_d = depth_nll_loss(out["depth"], out["var"].clamp_min(v_min), holes.depth, holes.std)
+        return color_l1(out["color"], holes.color), l_d
+
+    def _loss(self, rays: RayBatch, stage: str, with_pose: bool = False,
+              holes: RayBatch | None = None):
         """:meth:`loss`, and with ``with_pose`` (colour stage) the tracking loss of its
-        rendered rays (else None)."""
+        rendered rays (else None). ``holes``: colour-stage rays without depth."""
         r, m = self.cfg.render, self.cfg.mapping
         n_all = len(rays)
         sample_std = torch.clamp(rays.std, min=r.surface_std_min)
@@ -259,6 +307,10 @@ class Mapper:
             l_rgb = color_l1(out["color"], rays_r.color)
             loss = loss + l_c + m.color_weight * l_rgb
             parts.update(depth_coarse=l_c, color=l_rgb)
+            if holes is not None:
+                l_hc, l_hd = self._hole_loss(holes)
+                loss = loss + m.color_weight * l_hc + m.hole_depth_weight * l_hd
+                parts.update(hole_color=l_hc, hole_depth=l_hd)
             if m.eikonal_weight > 0 and m.eikonal_points > 0:
                 k = min(m.eikonal_points, n)
                 # near-surface points: within the truncation band around the observed depth
@@ -308,7 +360,9 @@ class Mapper:
             use_ba = ba and stage == "color"
             rays = sample_window_rays(window, self.rays_per_iter(), self.gen_cpu,
                                       m.current_ratio, self.ba.poses() if use_ba else None)
-            loss, parts, l_pose = self._loss(rays, stage, use_ba)
+            holes = (sample_window_holes(window, m.hole_rays, m.hole_std, self.gen_cpu)
+                     if stage == "color" and m.hole_rays > 0 else None)
+            loss, parts, l_pose = self._loss(rays, stage, use_ba, holes)
             opt.zero_grad(set_to_none=True)
             if not torch.isfinite(loss) or (use_ba and not torch.isfinite(l_pose)):
                 # A non-finite batch would poison Adam's moments: skip it.

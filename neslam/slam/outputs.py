@@ -355,7 +355,7 @@ def map_metrics(slam, dataset, mesh) -> dict:
         has_clean = frame.depth_clean is not None
         clean &= has_clean
         ref = frame.depth_clean if has_clean else frame.depth
-        ev.view(i, T, frame.intrinsics, frame.color, ref, rendered)
+        ev.view(i, T, frame.intrinsics, frame.color, ref, rendered, frame.image_mask)
         if i not in kf_idx:
             held_poses.append(T)
             held_depths.append(np.nan_to_num(np.asarray(frame.depth, dtype=np.float32)))

@@ -206,6 +206,8 @@ class NeSLAM:
         self._stop_signal: str | None = None  # set by Ctrl-C / SIGTERM during run()
         self._worker_error: list = []
         self.command: list[str] | None = None  # what started the run, for run.json / log.txt
+        # a live viewer (neslam.slam.viewer.LiveViewer): shown each frame, reads state only
+        self.viewer = None
 
     # --- set-up ------------------------------------------------------------------------------
     def _make_field(self, points_w: torch.Tensor, pose: torch.Tensor):
@@ -256,9 +258,11 @@ class NeSLAM:
         D = torch.where(ok, D, torch.zeros_like(D))
         S = torch.where(ok, S, torch.zeros_like(S))
         color = torch.from_numpy(np.ascontiguousarray(frame.color, dtype=np.float32))
+        mask = (None if frame.image_mask is None
+                else torch.from_numpy(np.ascontiguousarray(frame.image_mask, dtype=bool)))
         return Keyframe(frame.index, float(frame.timestamp), color.to(self.device),
                         D.to(self.device), S.to(self.device), pose.to(self.device).float(),
-                        frame.intrinsics)
+                        frame.intrinsics, mask)
 
     # --- the two jobs ------------------------------------------------------------------------
     def _map(self, kf: Keyframe, first: bool, kfs: list | None = None) -> None:
@@ -407,6 +411,10 @@ class NeSLAM:
         try:
             self._checkpoint()  # the finished map: for `neslam render` / `neslam mesh`
             summary = self._finish(dataset, gt, wall)
+            if self.viewer is not None and (self.out.root / "mesh.ply").is_file():
+                import trimesh
+
+                self._show(-1, None, trimesh.load(self.out.root / "mesh.ply", process=False))
         except BaseException as e:
             self.out.write_status(status="failed", error=f"finish: {type(e).__name__}: {e}")
             raise
@@ -571,11 +579,27 @@ class NeSLAM:
                 with self._stage("load"):
                     frame = dataset[i]
                 self._step(i, frame)
+                self._show(i, frame)
                 self._maybe_checkpoint(len(dataset))
                 bar.set_postfix(kf=len(st.keyframes), fail=len(st.failures))
         finally:
             self._close_loop()
             bar.close()
+
+    def _show(self, i: int, frame: RGBDFrame, mesh=None) -> None:
+        """Hand the viewer frame ``i`` (or, with ``mesh``, the finished map); a viewer that
+        fails is dropped with a warning, the run goes on."""
+        if self.viewer is None:
+            return
+        try:
+            if mesh is not None:
+                self.viewer.finish(mesh)
+            else:
+                with self._stage("viewer"):
+                    self.viewer.frame(self, i, frame)
+        except Exception as e:  # the viewer is never worth a run
+            log.warning(f"viewer stopped: {type(e).__name__}: {e}")
+            self.viewer = None
 
     # --- the frame loop, one step at a time (the folder runner and neslam.SLAM) ------------
     def _open_loop(self) -> None:

@@ -352,3 +352,27 @@ def test_depth_scale_from_intrinsics_json(tmp_path):
     root, *_ = make_tum(tmp_path / "b", intr={**FAKE_K, "depth_scale": "mm"})
     with pytest.raises(DataError, match=r"intrinsics.json: depth_scale must be a number"):
         TUMDataset(root)
+
+
+def test_image_mask_marks_the_undistortion_border(tmp_path):
+    w, h = 640, 480
+    dist = [0.2624, -0.9531, -0.0054, 0.0026, 1.1633]  # the fr1 camera
+    intr = dict(fx=517.3, fy=516.5, cx=318.6, cy=255.3, width=w, height=h, dist=dist)
+    root, *_ = make_tum(tmp_path / "seq", rgb_t=[1.0], intr=intr, gt_t=None)
+    cv2.imwrite(str(root / "rgb" / "1.000000.png"), np.full((h, w, 3), 200, np.uint8))
+    cv2.imwrite(str(root / "depth" / "1.003000.png"), np.full((h, w), 5000, np.uint16))
+    f = TUMDataset(root)[0]
+    m = f.image_mask
+    assert m.shape == (h, w) and m.dtype == bool
+    # the undistorted image is black exactly where its source lies outside the image
+    black = f.color.max(-1) == 0
+    assert black.any() and not m[black].any()
+    assert m[h // 2, w // 2] and not m[0, 0]
+    assert 0.9 < m.mean() < 0.99
+    small = TUMDataset(root, resolution=(320, 240))[0]
+    assert small.image_mask.shape == (240, 320)
+    # a resized pixel holds image only where all of its sources did
+    assert not (small.image_mask & (small.color.max(-1) < 200 / 255 - 1e-3)).any()
+    # a camera without distortion has no border
+    root2, *_ = make_tum(tmp_path / "plain", rgb_t=[1.0], gt_t=None)
+    assert TUMDataset(root2)[0].image_mask is None

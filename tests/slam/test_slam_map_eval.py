@@ -79,3 +79,22 @@ def test_without_a_field_only_the_mesh_is_scored():
     res = ev.summary()
     assert "depth_l1_cm" not in res and "psnr_db" not in res
     assert res["mesh_depth_l1_cm"] == pytest.approx(10.0, abs=0.1)
+
+
+def test_psnr_leaves_out_pixels_without_image():
+    # the frame's left third holds no image (an undistortion border): whatever the map renders
+    # there must not change the PSNR, and with the mask the rest is scored exactly
+    color, depth = wall_frame()
+    mask = np.ones(depth.shape, bool)
+    mask[:, : CAM.width // 3] = False
+    spoiled = color.copy()
+    spoiled[~mask] = 0.0
+    full = MapEvaluator(Wall(), None, 0.1, 6.0, step=2)
+    full.view(0, np.eye(4), CAM, spoiled, depth)
+    masked = MapEvaluator(Wall(), None, 0.1, 6.0, step=2)
+    masked.view(0, np.eye(4), CAM, spoiled, depth, image_mask=mask)
+    clean = MapEvaluator(Wall(), None, 0.1, 6.0, step=2)
+    clean.view(0, np.eye(4), CAM, color, depth)
+    assert full.summary()["psnr_db"] < 20.0
+    assert masked.summary()["psnr_db"] > 35.0
+    assert masked.summary()["psnr_db"] == pytest.approx(clean.summary()["psnr_db"], abs=3.0)

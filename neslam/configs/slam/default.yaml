@@ -111,6 +111,11 @@ mapping:
   sdf_band: 0.1
   sdf_rays: 512
   sdf_samples: 16
+  hole_rays: 0
+  hole_std: 0.1
+  hole_strat: 8
+  hole_surface: 8
+  hole_depth_weight: 0.1
   min_render_std: 0.05
   bounds_margin: 0.5
   min_valid_ratio: 0.02

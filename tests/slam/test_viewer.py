@@ -1,0 +1,116 @@
+"""The web viewer (viser): a finished run in headless Chromium, the live hook, busy ports."""
+
+import re
+import shutil
+import socket
+import subprocess
+
+import numpy as np
+import pytest
+
+pytest.importorskip("viser", reason="the viewer extra: pip install 'neslam[viewer]'")
+
+from neslam.cli import main  # noqa: E402
+from neslam.slam.viewer import RunViewer, keyframe_points, view_run  # noqa: E402
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+@pytest.fixture(scope="module")
+def finished_run(tiny_room, fast_overrides, tmp_path_factory):
+    run = tmp_path_factory.mktemp("view") / "run"
+    sets = [x for s in fast_overrides for x in ("--set", s)]
+    assert main(["-q", "run", str(tiny_room), "--out", str(run), *sets]) == 0
+    return run
+
+
+def test_keyframe_points_land_on_the_depth_they_came_from():
+    from neslam.geometry import Intrinsics
+
+    cam = Intrinsics(30.0, 30.0, 15.5, 11.5, 32, 24)
+    depth = np.full((24, 32), 2.0, np.float32)
+    depth[:, :8] = 0.0
+    color = np.full((24, 32, 3), 0.5, np.float32)
+    T = np.eye(4)
+    T[:3, 3] = [1.0, -2.0, 0.5]
+    pts, rgb = keyframe_points(T, depth, color, cam, step=2)
+    assert len(pts) == (12 * 12) and rgb.dtype == np.uint8 and (rgb == 127).all()
+    np.testing.assert_allclose(pts[:, 2], 2.5, atol=1e-5)  # depth 2 m, camera 0.5 m up z
+    assert pts[:, 0].min() > 1.0 + (8 - 15.5) / 30 * 2 - 1e-4  # no point from the empty band
+
+
+def test_a_busy_port_gives_the_next_free_one():
+    from neslam.geometry import Intrinsics
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        busy = s.getsockname()[1]
+        view = RunViewer(Intrinsics(30.0, 30.0, 15.5, 11.5, 32, 24), port=busy)
+        try:
+            port = int(view.url.rsplit(":", 1)[1])
+            assert port != busy and view.url.startswith("http://127.0.0.1:")
+        finally:
+            view.close()
+
+
+def test_headless_chromium_shows_a_finished_run(finished_run, tmp_path):
+    import cv2
+
+    browser = _chromium()
+    if browser is None:
+        pytest.skip("no Chromium here (Debian: apt-get install chromium; .ci/run installs it)")
+    view = view_run(finished_run, port=8190)
+    try:
+        assert len(view._keyframes) >= 2
+        flags = [browser, "--headless=new", "--no-sandbox", "--disable-gpu",
+                 "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+                 "--window-size=900,700", "--virtual-time-budget=15000"]
+        dom = subprocess.run(flags + ["--dump-dom", view.url], capture_output=True, text=True,
+                             timeout=120).stdout
+        # the client connected and received the scene: its tree lists the run's parts (an
+        # empty scene's page lists none of them outside its scripts)
+        page = re.sub(r"<script.*?</script>", "", dom, flags=re.S)
+        for part in ("path", "keyframes", "map"):
+            assert re.search(r">/</span>" + part + r"</div>", page), part
+        shot = tmp_path / "shot.png"
+        subprocess.run(flags + [f"--screenshot={shot}", view.url], capture_output=True,
+                       timeout=120)
+        img = cv2.imread(str(shot))
+        assert img is not None and img.shape[:2] == (700, 900)
+        # the point map carries the frames' colours into the canvas (an empty scene is white
+        # with a grid: a few dozen colours)
+        centre = img[150:550, 150:600].reshape(-1, 3)
+        assert len(np.unique(centre // 8, axis=0)) > 150
+    finally:
+        view.close()
+
+
+def test_the_live_viewer_sees_every_keyframe_and_changes_nothing(tiny_room, fast_overrides,
+                                                                tmp_path):
+    from neslam.data import open_dataset
+    from neslam.slam import NeSLAM
+    from neslam.slam.config import load_config
+    from neslam.slam.viewer import LiveViewer
+
+    ds = open_dataset(tiny_room)
+    cfg = load_config(None, list(fast_overrides) + ["output.mesh=false"])
+    plain = NeSLAM(load_config(None, list(fast_overrides) + ["output.mesh=false"]))
+    plain.run(ds, tmp_path / "plain")
+    watched = NeSLAM(cfg)
+    watched.viewer = LiveViewer(ds.intrinsics, port=8230, gt=ds.gt_poses())
+    try:
+        watched.run(ds, tmp_path / "watched")
+        assert watched.viewer is not None  # it never failed
+        assert watched.viewer.view._keyframes == {kf.index for kf in watched.state.keyframes}
+        assert watched.viewer.view._path_len == len(ds)
+    finally:
+        watched.viewer.view.close()
+    a = (tmp_path / "plain" / "trajectory.txt").read_text()
+    b = (tmp_path / "watched" / "trajectory.txt").read_text()
+    assert a == b
