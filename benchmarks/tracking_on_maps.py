@@ -105,7 +105,7 @@ def track_one(system, cfg, field, frames, gt, j, seed, start, odometry, net):
             guess = init.float() if init is not None else guess
         kps, icp = fe.target_parts(det, j)
     sel = RandomPixelSelector(seed, cfg.tracking.edge)
-    tracker = Tracker(cfg, cfg.tracking_lr(), seed)
+    tracker = Tracker(cfg, cfg.tracking.lr, seed)
     target = TrackTarget(kf.color, kf.depth, kf.std, K, kps, icp)
     res = tracker.track(field, target, guess, lambda n: sel(frame, n))
     T_gt = torch.from_numpy(gt[j])

@@ -108,7 +108,7 @@ class SavedRun:
         parts = data["parts"]
         if parts.get("field") is None:
             raise DataError("the checkpoint holds no map yet", checkpoint_path(self.root))
-        self.cfg = SLAMConfig.from_dict(data["config"])
+        self.cfg = SLAMConfig.from_saved(data["config"])
         self.field = parts["field"].to(device).eval()
         self.state = parts["state"]
         self.next_frame = data["next_frame"]

@@ -184,7 +184,7 @@ def _close_viewer(slam, args) -> None:
 def _resume(args: argparse.Namespace) -> int:
     """``neslam run --resume RUN``: reopen the run's frames and continue from its checkpoint."""
     from neslam.errors import NeslamError, OutputError, RunInterrupted
-    from neslam.slam.config import load_config
+    from neslam.slam.config import SLAMConfig, read_yaml
     from neslam.slam.outputs import RUN_FILE, RunFolder
     from neslam.slam.system import NeSLAM, reopen_dataset
 
@@ -202,7 +202,7 @@ def _resume(args: argparse.Namespace) -> int:
     if not ds.get("root"):
         raise OutputError(f"{RUN_FILE} does not say which dataset the run used", root)
     dataset = reopen_dataset(ds)
-    slam = NeSLAM(load_config(root / "config.yaml"))
+    slam = NeSLAM(SLAMConfig.from_saved(read_yaml(root / "config.yaml")))
     slam.command = getattr(args, "argv", None)
     print(f"neslam run: resuming {root} at frame {info.get('frames_done', 0)} of "
           f"{len(dataset)} ({ds['root']})")

@@ -7,6 +7,7 @@ number fails before a run starts, with a :class:`~neslam.errors.ConfigError` nam
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import types
@@ -18,19 +19,6 @@ from pathlib import Path
 import yaml
 
 from neslam.errors import ConfigError
-
-# Sec. IV-A tracking learning rates. They were tuned for the paper's (quaternion, translation)
-# parameterisation; ours is a right se(3) increment on PoseParameter, where a unit step moves
-# the camera ~1 m / 1 rad, so the values below are our own, measured on the synthetic room and
-# tum_fr1_rpy_200 (see benchmarks/slam_benchmark.py); the paper's value is given alongside.
-TRACKING_LR = {
-    "replica": 1e-3,  # paper 1e-3
-    "scannet": 5e-4,  # paper 5e-4
-    "tum": 2e-3,  # paper 1e-2: far too large for a unit-scale se(3) step
-    "synthetic": 1e-3,  # measured: 2.7 cm / 1.2 deg -> 0.8 cm / 0.3 deg; 3e-3 overshoots
-}
-# Room-size scenes use 5 active mapping frames, large real scenes 10 (Sec. IV-A).
-WINDOW = {"replica": 5, "synthetic": 5, "tum": 10, "scannet": 10}
 
 DATASET_KINDS = ("auto", "tum", "replica", "scannet", "synthetic")
 
@@ -91,7 +79,8 @@ class TrackingConfig:
         lo=0, hi=1024)
     n_surface: int = knob(16, "surface samples per tracking ray", lo=0, hi=1024)
     lr: float = knob(
-        0.0, "Adam lr of the pose; 0 = the dataset kind's value (TRACKING_LR)", lo=0, hi=1)
+        1e-3, "Adam lr of the pose (right se(3) increments: a unit step is ~1 m / 1 rad)",
+        lo=0, hi=1, lo_open=True)
     color_weight: float = knob(0.15, "lambda_1: colour loss weight (Sec. IV-A)", lo=0, hi=100)
     edge: int = knob(
         8, "image border ignored (undistortion and depth-edge artefacts)", unit="px", lo=0, hi=1000)
@@ -212,8 +201,8 @@ class MappingConfig:
         60, "mapping iterations of the first frame (the map from nothing)", lo=1, hi=100_000)
     n_pixels: int = knob(512, "rays per mapping iteration", lo=1, hi=10_000_000)
     window: int = knob(
-        0, "active keyframes per mapping call; 0 = the dataset kind's value (WINDOW)",
-        lo=0, hi=1000)
+        5, "active keyframes per mapping call (Sec. IV-A: 5 in rooms, 10 in large scenes)",
+        lo=1, hi=1000)
     keyframe_every: int = knob(5, "a keyframe every k frames", lo=1, hi=10_000)
     global_keyframes: int = knob(
         0, "keyframes added to each window from the whole run (NICE-SLAM's global selection)",
@@ -333,16 +322,6 @@ class SLAMConfig:
     mesh: MeshConfig = dc_field(default_factory=MeshConfig)
     output: OutputConfig = dc_field(default_factory=OutputConfig)
 
-    # --- presets --------------------------------------------------------------------------
-    def kind(self) -> str:
-        return "synthetic" if self.dataset == "auto" else self.dataset
-
-    def tracking_lr(self) -> float:
-        return self.tracking.lr if self.tracking.lr > 0 else TRACKING_LR[self.kind()]
-
-    def window(self) -> int:
-        return self.mapping.window if self.mapping.window > 0 else WINDOW[self.kind()]
-
     # --- (de)serialisation --------------------------------------------------------------------
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -359,6 +338,24 @@ class SLAMConfig:
         cfg = _build(cls, d, "")
         cfg.validate()
         return cfg
+
+    @classmethod
+    def from_saved(cls, d: dict) -> SLAMConfig:
+        """The config of a run folder or checkpoint. Runs written before the per-dataset
+        values moved into the presets say 0 for ``tracking.lr`` and ``mapping.window``,
+        meaning their dataset kind's value: that is the kind's preset's value now."""
+        d = copy.deepcopy(d)
+        legacy = [(sec, key) for sec, key in (("tracking", "lr"), ("mapping", "window"))
+                  if isinstance(d.get(sec), dict) and d[sec].get(key) == 0]
+        if legacy:
+            from neslam.resources import config_path
+
+            kind = d.get("dataset") or "auto"
+            preset = load_config(config_path("slam", f"{'synthetic' if kind == 'auto' else kind}"
+                                                      f".yaml"))
+            for sec, key in legacy:
+                d[sec][key] = getattr(getattr(preset, sec), key)
+        return cls.from_dict(d)
 
     def validate(self) -> None:
         """Every knob against its range or choices (:func:`knob`), then the rules that tie

@@ -517,7 +517,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     metrics = _run_record(slam, dataset, "finished")
     metrics["mapping_only"] = cfg.mapping_only
     metrics["tracking"].update(
-        lr=cfg.tracking_lr(),  # random pixels; keypoints at lr x keypoint_lr_scale
+        lr=cfg.tracking.lr,  # random pixels; keypoints at lr x keypoint_lr_scale
         keypoint_lr_scale=cfg.tracking.keypoint_lr_scale, selector=cfg.tracking.selector,
         motion_prior=cfg.tracking.motion_prior)
     if getattr(slam, "odometry", None) is not None:
@@ -525,7 +525,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         metrics["tracking"]["odometry_s"] = slam.odometry.seconds
     if getattr(slam, "keypoints", None) is not None:
         metrics["tracking"]["keypoints"] = slam.keypoints.summary()
-    metrics["mapping"].update(window=cfg.window(), prior_online_updates=st.prior_updates)
+    metrics["mapping"].update(window=cfg.mapping.window, prior_online_updates=st.prior_updates)
     ms = getattr(getattr(slam, "mapper", None), "stats", None)
     if ms is not None:
         metrics["mapping"].update(rolled_back_calls=ms.rolled_back,

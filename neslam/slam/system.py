@@ -274,7 +274,7 @@ class NeSLAM:
         if kfs is None:
             with self._lock:
                 kfs = list(self.state.keyframes)
-        window = select_window(kfs, kf, self.cfg.window(), self._gen_kf,
+        window = select_window(kfs, kf, self.cfg.mapping.window, self._gen_kf,
                               n_global=m.global_keyframes)
         iters = m.first_iters if first else m.iters
         on_iter = None
@@ -437,7 +437,7 @@ class NeSLAM:
         self._applied: set[int] = set()  # jobs whose refined poses were taken up
         self._worker_error: list = []
         self._last_checkpoint = time.perf_counter()
-        self.tracker = Tracker(cfg, cfg.tracking_lr(), cfg.seed, self.device)
+        self.tracker = Tracker(cfg, cfg.tracking.lr, cfg.seed, self.device)
         if cfg.tracking.selector == "keypoints" and not cfg.mapping_only:
             from neslam.slam.keypoint_tracking import KeypointFrontend
 
@@ -470,7 +470,7 @@ class NeSLAM:
             raise DataError(f"not the frames this run started on ({want['frames']} frames of "
                             f"{want['root']}; got {have['frames']} of {have['root']})",
                             out_dir / RUN_FILE)
-        self.cfg = SLAMConfig.from_dict(ckpt["config"])
+        self.cfg = SLAMConfig.from_saved(ckpt["config"])
         return ckpt
 
     @contextlib.contextmanager

@@ -60,6 +60,7 @@ def test_stop_on_a_signal_saves_the_work_and_resume_matches_an_uninterrupted_run
                    "output.n_renders=0", "output.eval_views=0")
     ds = open_dataset(room12)
     NeSLAM(cfg).run(ds, tmp_path / "full")
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN where the suite runs as a background job
     with pytest.raises(RunInterrupted, match="continue with: neslam run --resume"):
         NeSLAM(cfg).run(Faulty(ds, 6, sig), tmp_path / "cut")
     cut = tmp_path / "cut"
@@ -71,7 +72,7 @@ def test_stop_on_a_signal_saves_the_work_and_resume_matches_an_uninterrupted_run
     m = json.loads((cut / "metrics.json").read_text())
     assert m["status"] == "interrupted" and m["frames_done"] == 7
     assert np.isfinite(m["trajectory"]["ate_rmse_cm"])
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    assert signal.getsignal(signal.SIGINT) is before  # put back
     NeSLAM(cfg).run(ds, cut, resume=True)
     full = (tmp_path / "full" / "trajectory.txt").read_text()
     assert (cut / "trajectory.txt").read_text() == full

@@ -12,10 +12,10 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "slam"
 def test_defaults_valid_and_presets():
     cfg = SLAMConfig()
     cfg.validate()
-    assert cfg.window() == 5
+    assert cfg.mapping.window == 5
     tum = load_config(CONFIGS / "tum.yaml")
-    assert tum.dataset == "tum" and tum.window() == 10
-    assert tum.tracking_lr() > 0 and tum.tracking_lr() != SLAMConfig().tracking_lr()
+    assert tum.dataset == "tum" and tum.mapping.window == 10
+    assert tum.tracking.lr > 0 and tum.tracking.lr != SLAMConfig().tracking.lr
 
 
 def test_default_yaml_matches_dataclass():
@@ -38,7 +38,7 @@ def test_yaml_inherit_and_overrides(tmp_path):
     assert cfg.mapping.iters == 8  # top wins over base
     assert cfg.mapping.n_pixels == 123  # override wins over the file
     assert cfg.seed == 3
-    assert cfg.tracking.lr == pytest.approx(0.004) and cfg.tracking_lr() == pytest.approx(0.004)
+    assert cfg.tracking.lr == pytest.approx(0.004)
     assert cfg.mode == "parallel"
 
 
@@ -170,3 +170,18 @@ def test_field_overrides_are_checked_with_the_config():
     with pytest.raises(ConfigError, match="field.query_chunk"):
         load_config(None, ["field.query_chunk=0"])
     assert load_config(None, ["field.channels=16"]).field == {"channels": 16}
+
+
+def test_a_saved_config_of_an_older_run_gets_its_kinds_values():
+    # runs written while 0 meant "the dataset kind's value" still load, with the preset's
+    old = SLAMConfig().to_dict()
+    old["dataset"] = "scannet"
+    old["tracking"]["lr"], old["mapping"]["window"] = 0.0, 0
+    cfg = SLAMConfig.from_saved(old)
+    scannet = load_config(CONFIGS / "scannet.yaml")
+    assert cfg.tracking.lr == scannet.tracking.lr == pytest.approx(5e-4)
+    assert cfg.mapping.window == scannet.mapping.window == 10
+    assert old["tracking"]["lr"] == 0.0  # the caller's dict is not changed
+    # a new config with those zeros is refused, naming the field
+    with pytest.raises(ConfigError, match="tracking.lr"):
+        SLAMConfig.from_dict(old)

@@ -59,6 +59,19 @@ def test_a_busy_port_gives_the_next_free_one():
             view.close()
 
 
+FLAGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+         "--use-angle=swiftshader", "--window-size=900,700", "--virtual-time-budget=15000"]
+
+
+def scene_parts(browser, url) -> set:
+    """The top-level scene nodes the page at ``url`` lists once its client has connected (an
+    empty scene's page lists none of them outside its scripts)."""
+    dom = subprocess.run([browser, *FLAGS, "--dump-dom", url], capture_output=True, text=True,
+                         timeout=120).stdout
+    page = re.sub(r"<script.*?</script>", "", dom, flags=re.S)
+    return set(re.findall(r">/</span>(\w+)</div>", page))
+
+
 def test_headless_chromium_shows_a_finished_run(finished_run, tmp_path):
     import cv2
 
@@ -68,16 +81,9 @@ def test_headless_chromium_shows_a_finished_run(finished_run, tmp_path):
     view = view_run(finished_run, port=8190)
     try:
         assert len(view._keyframes) >= 2
-        flags = [browser, "--headless=new", "--no-sandbox", "--disable-gpu",
-                 "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-                 "--window-size=900,700", "--virtual-time-budget=15000"]
-        dom = subprocess.run(flags + ["--dump-dom", view.url], capture_output=True, text=True,
-                             timeout=120).stdout
-        # the client connected and received the scene: its tree lists the run's parts (an
-        # empty scene's page lists none of them outside its scripts)
-        page = re.sub(r"<script.*?</script>", "", dom, flags=re.S)
-        for part in ("path", "keyframes", "map"):
-            assert re.search(r">/</span>" + part + r"</div>", page), part
+        flags = [browser, *FLAGS]
+        # the client connected and received the scene: its tree lists the run's parts
+        assert {"path", "keyframes", "map"} <= scene_parts(browser, view.url)
         shot = tmp_path / "shot.png"
         subprocess.run(flags + [f"--screenshot={shot}", view.url], capture_output=True,
                        timeout=120)
@@ -109,6 +115,10 @@ def test_the_live_viewer_sees_every_keyframe_and_changes_nothing(tiny_room, fast
         assert watched.viewer is not None  # it never failed
         assert watched.viewer.view._keyframes == {kf.index for kf in watched.state.keyframes}
         assert watched.viewer.view._path_len == len(ds)
+        browser = _chromium()
+        if browser is not None:  # the live scene as a browser sees it at the end of the run
+            parts = scene_parts(browser, watched.viewer.view.url)
+            assert {"path", "keyframes", "map", "current"} <= parts, parts
     finally:
         watched.viewer.view.close()
     a = (tmp_path / "plain" / "trajectory.txt").read_text()

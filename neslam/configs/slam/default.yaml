@@ -1,8 +1,6 @@
 # NeSLAM defaults: exactly the dataclass defaults of neslam/slam/config.py (a test checks it).
 # Dataset configs inherit this file and change only what differs. Any value can be overridden on
 # the command line: neslam run DATA --set mapping.iters=40 --set tracking.lr=0.002
-# tracking.lr: 0 = per-dataset value (neslam.slam.config.TRACKING_LR);
-# mapping.window: 0 = per-dataset value (5 room-size, 10 large scenes).
 dataset: auto
 seed: 0
 device: cpu
@@ -33,7 +31,7 @@ tracking:
   n_pixels: 384
   n_strat: 8
   n_surface: 16
-  lr: 0.0
+  lr: 0.001
   color_weight: 0.15
   edge: 8
   max_loss_ratio: 3.0
@@ -90,7 +88,7 @@ mapping:
   iters: 15
   first_iters: 60
   n_pixels: 512
-  window: 0
+  window: 5
   keyframe_every: 5
   global_keyframes: 0
   current_ratio: 0.0
