@@ -20,30 +20,48 @@ from neslam.geometry import depth_visibility
 from neslam.slam.threads import thread_map
 
 
+def grid_axes(lo: np.ndarray, hi: np.ndarray, voxel: float) -> list[np.ndarray]:
+    """The lattice's float64 coordinates along x, y, z covering ``[lo, hi]`` with step
+    ``voxel``."""
+    return [np.arange(a, b + 0.5 * voxel, voxel) for a, b in zip(lo, hi)]
+
+
 def grid_points(lo: np.ndarray, hi: np.ndarray, voxel: float) -> tuple[np.ndarray, tuple]:
     """Lattice points ``(X*Y*Z, 3)`` covering ``[lo, hi]`` with step ``voxel`` and the shape."""
-    axes = [np.arange(a, b + 0.5 * voxel, voxel) for a, b in zip(lo, hi)]
+    axes = grid_axes(lo, hi, voxel)
     shape = tuple(len(a) for a in axes)
     pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     return pts.astype(np.float32), shape
 
 
+def grid_chunk(axes: list[np.ndarray], start: int, stop: int) -> np.ndarray:
+    """Rows ``start:stop`` of :func:`grid_points` ``(stop - start, 3)`` float32, made from
+    the axes alone: the whole lattice is never held (for a room at 3 cm it was 60 bytes a
+    point at its peak)."""
+    X, Y, Z = (len(a) for a in axes)
+    idx = np.arange(start, stop)
+    i, j, k = idx // (Y * Z), (idx // Z) % Y, idx % Z
+    return np.stack([axes[0][i], axes[1][j], axes[2][k]], -1).astype(np.float32)
+
+
 @torch.no_grad()
 def sdf_volume(field, lo, hi, voxel: float, chunk: int = 65536, device="cpu",
                threads: int = 1) -> np.ndarray:
-    """Fine SDF sampled on the lattice of :func:`grid_points` ``(X, Y, Z)``; ``threads`` Python
-    threads decode its chunks side by side (the same values)."""
-    pts, shape = grid_points(lo, hi, voxel)
-    x = torch.from_numpy(pts).to(device)
-    if threads <= 1 or x.shape[0] <= chunk:
-        return field.sdf(x, chunk=chunk).reshape(shape).cpu().numpy()
+    """Fine SDF sampled on the lattice of :func:`grid_points` ``(X, Y, Z)``, chunk by chunk;
+    ``threads`` Python threads decode the chunks side by side (the same values)."""
+    axes = grid_axes(lo, hi, voxel)
+    shape = tuple(len(a) for a in axes)
+    n = int(np.prod(shape))
+    out = np.empty(n, dtype=np.float32)
+    starts = list(range(0, n, chunk))
 
-    def decode(c: torch.Tensor) -> torch.Tensor:  # no_grad is per thread
+    def decode(s: int) -> None:  # no_grad is per thread
         with torch.no_grad():
-            return field.sdf(c, chunk=chunk)
+            x = torch.from_numpy(grid_chunk(axes, s, min(s + chunk, n))).to(device)
+            out[s:s + x.shape[0]] = field.sdf(x, chunk=chunk).cpu().numpy()
 
-    parts = thread_map(decode, list(torch.split(x, chunk)), threads)
-    return torch.cat(parts).reshape(shape).cpu().numpy()
+    thread_map(decode, starts, max(1, threads))
+    return out.reshape(shape)
 
 
 def keyframe_visibility(vertices: torch.Tensor, keyframes, depth_tol: float,

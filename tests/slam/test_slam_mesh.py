@@ -82,3 +82,16 @@ def test_sdf_volume_in_threads_equals_one_thread():
     three = sdf_volume(field, lo, hi, 0.1, chunk=500, threads=3)
     assert one.shape == grid_points(lo, hi, 0.1)[1] and one.size > 3 * 500  # several chunks
     np.testing.assert_array_equal(one, three)
+
+
+def test_grid_chunks_are_the_rows_of_the_whole_lattice():
+    import numpy as np
+
+    from neslam.slam.mesh import grid_axes, grid_chunk, grid_points
+
+    lo, hi = np.array([-0.31, 0.2, 1.0]), np.array([0.5, 0.93, 1.6])
+    pts, shape = grid_points(lo, hi, 0.07)
+    axes = grid_axes(lo, hi, 0.07)
+    assert tuple(len(a) for a in axes) == shape
+    for s, e in [(0, 1), (0, 37), (53, 301), (len(pts) - 5, len(pts))]:
+        assert np.array_equal(grid_chunk(axes, s, e), pts[s:e])
