@@ -46,22 +46,64 @@ def grid_chunk(axes: list[np.ndarray], start: int, stop: int) -> np.ndarray:
 
 @torch.no_grad()
 def sdf_volume(field, lo, hi, voxel: float, chunk: int = 65536, device="cpu",
-               threads: int = 1) -> np.ndarray:
+               threads: int = 1, decode_mask: np.ndarray | None = None) -> np.ndarray:
     """Fine SDF sampled on the lattice of :func:`grid_points` ``(X, Y, Z)``, chunk by chunk;
-    ``threads`` Python threads decode the chunks side by side (the same values)."""
+    ``threads`` Python threads decode the chunks side by side (the same values). With
+    ``decode_mask (X, Y, Z)`` only those points are decoded; the others read as empty space
+    (the largest decoded value, at least ``voxel``)."""
     axes = grid_axes(lo, hi, voxel)
     shape = tuple(len(a) for a in axes)
     n = int(np.prod(shape))
-    out = np.empty(n, dtype=np.float32)
-    starts = list(range(0, n, chunk))
+    if decode_mask is None:
+        out = np.empty(n, dtype=np.float32)
+        todo = None
+        total = n
+    else:
+        out = np.full(n, np.nan, dtype=np.float32)
+        todo = np.flatnonzero(decode_mask.reshape(-1))
+        total = len(todo)
 
     def decode(s: int) -> None:  # no_grad is per thread
+        e = min(s + chunk, total)
         with torch.no_grad():
-            x = torch.from_numpy(grid_chunk(axes, s, min(s + chunk, n))).to(device)
-            out[s:s + x.shape[0]] = field.sdf(x, chunk=chunk).cpu().numpy()
+            if todo is None:
+                pts, rows = grid_chunk(axes, s, e), slice(s, e)
+            else:
+                rows = todo[s:e]
+                pts = grid_rows(axes, rows)
+            x = torch.from_numpy(pts).to(device)
+            out[rows] = field.sdf(x, chunk=chunk).cpu().numpy()
 
-    thread_map(decode, starts, max(1, threads))
+    thread_map(decode, list(range(0, total, chunk)), max(1, threads))
+    if todo is not None:
+        out[np.isnan(out)] = max(float(out[todo].max()) if total else 0.0, voxel)
     return out.reshape(shape)
+
+
+def grid_rows(axes: list[np.ndarray], rows: np.ndarray) -> np.ndarray:
+    """The points ``(len(rows), 3)`` float32 of flat lattice indices ``rows``."""
+    X, Y, Z = (len(a) for a in axes)
+    i, j, k = rows // (Y * Z), (rows // Z) % Y, rows % Z
+    return np.stack([axes[0][i], axes[1][j], axes[2][k]], -1).astype(np.float32)
+
+
+def seen_lattice(axes: list[np.ndarray], keyframes, depth_tol: float, step: int = 4
+                 ) -> np.ndarray:
+    """``(X, Y, Z)`` bool: lattice points within one ``step``-point cell of a point of the
+    coarse lattice (every ``step``-th point) that a keyframe sees. Culling removes every face
+    with an unseen vertex, so decoding the SDF elsewhere is wasted; the coarse test is
+    widened by the cell's diagonal behind the depth and by one cell around it."""
+    from scipy.ndimage import binary_dilation
+
+    coarse = [a[::step] for a in axes]
+    shape_c = tuple(len(a) for a in coarse)
+    pts = grid_rows(coarse, np.arange(int(np.prod(shape_c))))
+    voxel = float(axes[0][1] - axes[0][0]) if len(axes[0]) > 1 else 0.0
+    v = torch.from_numpy(pts).to(keyframes[0].pose.device)
+    seen = seen_mask(v, keyframes, depth_tol + step * voxel * 3 ** 0.5)
+    seen = binary_dilation(seen.cpu().numpy().reshape(shape_c), np.ones((3, 3, 3), bool))
+    idx = [np.arange(len(a)) // step for a in axes]
+    return seen[np.ix_(*idx)]
 
 
 def keyframe_visibility(vertices: torch.Tensor, keyframes, depth_tol: float,
@@ -133,7 +175,9 @@ def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
     lo, hi = (fb[0], fb[1]) if ob is None else (np.maximum(ob[0], fb[0]), np.minimum(ob[1], fb[1]))
     if np.any(hi - lo < 2 * voxel):
         return trimesh.Trimesh()
-    vol = sdf_volume(field, lo, hi, voxel, chunk, device, threads)
+    mask = (seen_lattice(grid_axes(lo, hi, voxel), keyframes, depth_tol)
+            if cull and keyframes else None)
+    vol = sdf_volume(field, lo, hi, voxel, chunk, device, threads, mask)
     if not (vol.min() < 0 < vol.max()):
         return trimesh.Trimesh()
     verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(voxel,) * 3)

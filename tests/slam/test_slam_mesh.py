@@ -95,3 +95,25 @@ def test_grid_chunks_are_the_rows_of_the_whole_lattice():
     assert tuple(len(a) for a in axes) == shape
     for s, e in [(0, 1), (0, 37), (53, 301), (len(pts) - 5, len(pts))]:
         assert np.array_equal(grid_chunk(axes, s, e), pts[s:e])
+
+
+def test_decoding_only_near_what_keyframes_saw_gives_the_same_mesh():
+    # the culled mesh of the whole lattice and of the lattice near the keyframes' view agree
+    # face for face; the decoded share is well below the whole box
+    import neslam.slam.mesh as M
+
+    kfs = [keyframe()]
+    field = WallAndBlob()
+    fast = extract_mesh(field, kfs, voxel=0.04, free_space_tol=0.05)
+    orig = M.seen_lattice
+    try:
+        M.seen_lattice = lambda *a, **k: None
+        whole = extract_mesh(field, kfs, voxel=0.04, free_space_tol=0.05)
+    finally:
+        M.seen_lattice = orig
+    assert len(fast.faces) == len(whole.faces) > 100
+    np.testing.assert_allclose(fast.vertices, whole.vertices, atol=1e-6)
+    lo, hi = M.observed_bounds(kfs, 0.08)
+    lo, hi = np.maximum(lo, field.bounds[0].numpy()), np.minimum(hi, field.bounds[1].numpy())
+    mask = M.seen_lattice(M.grid_axes(lo, hi, 0.04), kfs, 0.1)
+    assert 0.05 < mask.mean() < 0.9
