@@ -124,3 +124,20 @@ def test_the_live_viewer_sees_every_keyframe_and_changes_nothing(tiny_room, fast
     a = (tmp_path / "plain" / "trajectory.txt").read_text()
     b = (tmp_path / "watched" / "trajectory.txt").read_text()
     assert a == b
+
+
+def test_view_of_a_folder_without_a_run_is_one_clear_line(tmp_path, capsys):
+    assert main(["view", str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "run folder not found" in err[0] and "nothing" in err[0]
+
+
+def test_a_viewer_without_viser_says_how_to_get_it(monkeypatch):
+    import sys
+
+    from neslam.errors import ConfigError
+    from neslam.geometry import Intrinsics
+
+    monkeypatch.setitem(sys.modules, "viser", None)
+    with pytest.raises(ConfigError, match=r"pip install 'neslam\[viewer\]'"):
+        RunViewer(Intrinsics(30.0, 30.0, 15.5, 11.5, 32, 24))
