@@ -73,6 +73,8 @@ def main(args: argparse.Namespace) -> int:
         return _resume(args)
     if not args.data:
         raise ConfigError("data", "give a dataset folder, or --resume RUN")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise ConfigError("max_frames", f"must be >= 1, got {args.max_frames}")
     from neslam.data.realsense import is_realsense
 
     if is_realsense(args.data):
@@ -81,18 +83,8 @@ def main(args: argparse.Namespace) -> int:
     from neslam.slam.config import load_config
     from neslam.slam.system import NeSLAM, dataset_kind
 
-    if args.max_frames is not None and args.max_frames < 1:
-        raise ConfigError("max_frames", f"must be >= 1, got {args.max_frames}")
     resolution = parse_resolution(args.resolution)
-    overrides = list(args.overrides)
-    if args.device:
-        overrides.append(f"device={args.device}")
-    if args.seed is not None:
-        overrides.append(f"seed={args.seed}")
-    if args.mapping_only:
-        overrides.append("mapping_only=true")
-    if args.mode:
-        overrides.append(f"mode={args.mode}")
+    overrides = _overrides(args)
     dataset = open_dataset(args.data, resolution=resolution, stride=args.stride,
                            max_frames=args.max_frames)
     kind = dataset_kind(dataset)
@@ -117,21 +109,34 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _overrides(args: argparse.Namespace) -> list[str]:
+    """``--set`` items, then the options that stand for config values."""
+    overrides = list(args.overrides)
+    if args.device:
+        overrides.append(f"device={args.device}")
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
+    if args.mapping_only:
+        overrides.append("mapping_only=true")
+    if args.mode:
+        overrides.append(f"mode={args.mode}")
+    return overrides
+
+
 def _run_live(args: argparse.Namespace) -> int:
     """``neslam run realsense://[SERIAL]``: track a live camera through :class:`neslam.SLAM`
     until Ctrl-C or ``--max-frames``, then save the run folder."""
     from neslam.data.frame import resize_frame
     from neslam.data.realsense import RealSenseSource
+    from neslam.errors import ConfigError
     from neslam.logs import progress_bar
     from neslam.slam.config import load_config
     from neslam.slam.stream import SLAM
 
+    if args.mapping_only:
+        raise ConfigError("mapping_only", "a live camera has no ground-truth poses to map at")
     resolution = parse_resolution(args.resolution)
-    overrides = list(args.overrides) + [f"seed={args.seed}"] * (args.seed is not None)
-    if args.device:
-        overrides.append(f"device={args.device}")
-    if args.mode:
-        overrides.append(f"mode={args.mode}")
+    overrides = _overrides(args)
     # a hand-held real camera at 30 fps, like TUM's: its preset, until one is measured here
     path = args.config or default_config_path("tum")
     cfg = load_config(path, overrides)

@@ -63,32 +63,42 @@ def sample_window_rays(window: list[Keyframe], n: int, generator=None,
     if int(counts.sum()) == 0:
         raise ValueError("mapping window has no pixel with valid depth")
     n_cur = int(round(n * current_ratio)) if counts[-1] > 0 else 0
-    cum = torch.cumsum(counts, 0)
-    g = torch.randint(int(cum[-1]), (n - n_cur,), generator=generator)
-    which = torch.searchsorted(cum, g, right=True)
-    offset = g - (cum[which] - counts[which])
+    which, offset = _draw(counts, n - n_cur, generator)
     if n_cur:
         last = len(window) - 1
         which = torch.cat([which, torch.full((n_cur,), last, dtype=which.dtype)])
         offset = torch.cat([offset, torch.randint(int(counts[-1]), (n_cur,),
                                                   generator=generator)])
-    device = window[0].depth.device
     o_all, d_all, dep, std, col = [], [], [], [], []
     for k in torch.unique(which).tolist():
         kf = window[k]
         pix = kf.valid_idx[offset[which == k].to(kf.valid_idx.device)]
-        W = kf.intrinsics.width
-        uv = torch.stack([pix % W, pix // W], -1).to(kf.pose.dtype)
-        pose = kf.pose if poses is None else poses[k]
-        K = kf.intrinsics.matrix_tensor(device, pose.dtype)
-        o, d = pixel_rays(uv[None], K, pose[None])
-        o_all.append(o[0])
-        d_all.append(d[0])
+        o, d = _pixel_rays_of(kf, pix, kf.pose if poses is None else poses[k])
+        o_all.append(o)
+        d_all.append(d)
         dep.append(kf.depth.reshape(-1)[pix])
         std.append(kf.std.reshape(-1)[pix])
         col.append(kf.color.reshape(-1, 3)[pix])
     return RayBatch(torch.cat(o_all), torch.cat(d_all), torch.cat(dep), torch.cat(std),
                     torch.cat(col))
+
+
+def _draw(counts: torch.Tensor, n: int, generator=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` draws uniform over all pixels of frames holding ``counts (F,)`` pixels each: the
+    frame ``(n,)`` and the pixel's place in that frame's list ``(n,)``."""
+    cum = torch.cumsum(counts, 0)
+    g = torch.randint(int(cum[-1]), (n,), generator=generator)
+    which = torch.searchsorted(cum, g, right=True)
+    return which, g - (cum[which] - counts[which])
+
+
+def _pixel_rays_of(kf: Keyframe, pix: torch.Tensor, pose: torch.Tensor):
+    """Origins and directions ``(P, 3)`` of ``kf``'s flat pixel indices ``pix`` at ``pose``."""
+    W = kf.intrinsics.width
+    uv = torch.stack([pix % W, pix // W], -1).to(pose.dtype)
+    K = kf.intrinsics.matrix_tensor(pose.device, pose.dtype)
+    o, d = pixel_rays(uv[None], K, pose[None])
+    return o[0], d[0]
 
 
 def sample_window_holes(window: list[Keyframe], n: int, std: float,
@@ -98,26 +108,18 @@ def sample_window_holes(window: list[Keyframe], n: int, std: float,
     None when the window has none."""
     holes = [kf.holes() for kf in window]
     counts = torch.tensor([int(h[0].numel()) for h in holes])
-    total = int(counts.sum())
-    if total == 0 or n <= 0:
+    if int(counts.sum()) == 0 or n <= 0:
         return None
-    cum = torch.cumsum(counts, 0)
-    g = torch.randint(total, (n,), generator=generator)
-    which = torch.searchsorted(cum, g, right=True)
-    offset = g - (cum[which] - counts[which])
+    which, offset = _draw(counts, n, generator)
     o_all, d_all, dep, col = [], [], [], []
     for k in torch.unique(which).tolist():
         kf, (idx, fill) = window[k], holes[k]
         sel = offset[which == k].to(idx.device)
-        pix = idx[sel]
-        W = kf.intrinsics.width
-        uv = torch.stack([pix % W, pix // W], -1).to(kf.pose.dtype)
-        K = kf.intrinsics.matrix_tensor(kf.pose.device, kf.pose.dtype)
-        o, d = pixel_rays(uv[None], K, kf.pose[None])
-        o_all.append(o[0])
-        d_all.append(d[0])
+        o, d = _pixel_rays_of(kf, idx[sel], kf.pose)
+        o_all.append(o)
+        d_all.append(d)
         dep.append(fill[sel])
-        col.append(kf.color.reshape(-1, 3)[pix])
+        col.append(kf.color.reshape(-1, 3)[idx[sel]])
     depth = torch.cat(dep)
     return RayBatch(torch.cat(o_all), torch.cat(d_all), depth, torch.full_like(depth, std),
                     torch.cat(col))

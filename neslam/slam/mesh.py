@@ -34,13 +34,12 @@ def grid_points(lo: np.ndarray, hi: np.ndarray, voxel: float) -> tuple[np.ndarra
     return pts.astype(np.float32), shape
 
 
-def grid_chunk(axes: list[np.ndarray], start: int, stop: int) -> np.ndarray:
-    """Rows ``start:stop`` of :func:`grid_points` ``(stop - start, 3)`` float32, made from
-    the axes alone: the whole lattice is never held (for a room at 3 cm it was 60 bytes a
-    point at its peak)."""
+def grid_rows(axes: list[np.ndarray], rows: np.ndarray) -> np.ndarray:
+    """Rows ``rows`` (flat lattice indices) of :func:`grid_points` ``(len(rows), 3)`` float32,
+    made from the axes alone: the whole lattice is never held (for a room at 3 cm it was 60
+    bytes a point at its peak)."""
     X, Y, Z = (len(a) for a in axes)
-    idx = np.arange(start, stop)
-    i, j, k = idx // (Y * Z), (idx // Z) % Y, idx % Z
+    i, j, k = rows // (Y * Z), (rows // Z) % Y, rows % Z
     return np.stack([axes[0][i], axes[1][j], axes[2][k]], -1).astype(np.float32)
 
 
@@ -54,41 +53,23 @@ def sdf_volume(field, lo, hi, voxel: float, chunk: int = 65536, device="cpu",
     axes = grid_axes(lo, hi, voxel)
     shape = tuple(len(a) for a in axes)
     n = int(np.prod(shape))
-    if decode_mask is None:
-        out = np.empty(n, dtype=np.float32)
-        todo = None
-        total = n
-    else:
-        out = np.full(n, np.nan, dtype=np.float32)
-        todo = np.flatnonzero(decode_mask.reshape(-1))
-        total = len(todo)
+    todo = np.arange(n) if decode_mask is None else np.flatnonzero(decode_mask.reshape(-1))
+    out = np.full(n, np.nan, dtype=np.float32)
 
     def decode(s: int) -> None:  # no_grad is per thread
-        e = min(s + chunk, total)
+        rows = todo[s:s + chunk]
         with torch.no_grad():
-            if todo is None:
-                pts, rows = grid_chunk(axes, s, e), slice(s, e)
-            else:
-                rows = todo[s:e]
-                pts = grid_rows(axes, rows)
-            x = torch.from_numpy(pts).to(device)
+            x = torch.from_numpy(grid_rows(axes, rows)).to(device)
             out[rows] = field.sdf(x, chunk=chunk).cpu().numpy()
 
-    thread_map(decode, list(range(0, total, chunk)), max(1, threads))
-    if todo is not None:
-        out[np.isnan(out)] = max(float(out[todo].max()) if total else 0.0, voxel)
+    thread_map(decode, list(range(0, len(todo), chunk)), max(1, threads))
+    if len(todo) < n:
+        out[np.isnan(out)] = max(float(out[todo].max()) if len(todo) else 0.0, voxel)
     return out.reshape(shape)
 
 
-def grid_rows(axes: list[np.ndarray], rows: np.ndarray) -> np.ndarray:
-    """The points ``(len(rows), 3)`` float32 of flat lattice indices ``rows``."""
-    X, Y, Z = (len(a) for a in axes)
-    i, j, k = rows // (Y * Z), (rows // Z) % Y, rows % Z
-    return np.stack([axes[0][i], axes[1][j], axes[2][k]], -1).astype(np.float32)
-
-
-def seen_lattice(axes: list[np.ndarray], keyframes, depth_tol: float, step: int = 4
-                 ) -> np.ndarray:
+def seen_lattice(axes: list[np.ndarray], voxel: float, keyframes, depth_tol: float,
+                 step: int = 4) -> np.ndarray:
     """``(X, Y, Z)`` bool: lattice points within one ``step``-point cell of a point of the
     coarse lattice (every ``step``-th point) that a keyframe sees. Culling removes every face
     with an unseen vertex, so decoding the SDF elsewhere is wasted; the coarse test is
@@ -98,7 +79,6 @@ def seen_lattice(axes: list[np.ndarray], keyframes, depth_tol: float, step: int 
     coarse = [a[::step] for a in axes]
     shape_c = tuple(len(a) for a in coarse)
     pts = grid_rows(coarse, np.arange(int(np.prod(shape_c))))
-    voxel = float(axes[0][1] - axes[0][0]) if len(axes[0]) > 1 else 0.0
     v = torch.from_numpy(pts).to(keyframes[0].pose.device)
     seen = seen_mask(v, keyframes, depth_tol + step * voxel * 3 ** 0.5)
     seen = binary_dilation(seen.cpu().numpy().reshape(shape_c), np.ones((3, 3, 3), bool))
@@ -175,7 +155,7 @@ def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
     lo, hi = (fb[0], fb[1]) if ob is None else (np.maximum(ob[0], fb[0]), np.minimum(ob[1], fb[1]))
     if np.any(hi - lo < 2 * voxel):
         return trimesh.Trimesh()
-    mask = (seen_lattice(grid_axes(lo, hi, voxel), keyframes, depth_tol)
+    mask = (seen_lattice(grid_axes(lo, hi, voxel), voxel, keyframes, depth_tol)
             if cull and keyframes else None)
     vol = sdf_volume(field, lo, hi, voxel, chunk, device, threads, mask)
     if not (vol.min() < 0 < vol.max()):

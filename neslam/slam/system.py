@@ -414,7 +414,8 @@ class NeSLAM:
             if self.viewer is not None and (self.out.root / "mesh.ply").is_file():
                 import trimesh
 
-                self._show(-1, None, trimesh.load(self.out.root / "mesh.ply", process=False))
+                self._to_viewer("finish", trimesh.load(self.out.root / "mesh.ply",
+                                                        process=False))
         except BaseException as e:
             self.out.write_status(status="failed", error=f"finish: {type(e).__name__}: {e}")
             raise
@@ -579,24 +580,21 @@ class NeSLAM:
                 with self._stage("load"):
                     frame = dataset[i]
                 self._step(i, frame)
-                self._show(i, frame)
+                self._to_viewer("frame", self, i, frame)
                 self._maybe_checkpoint(len(dataset))
                 bar.set_postfix(kf=len(st.keyframes), fail=len(st.failures))
         finally:
             self._close_loop()
             bar.close()
 
-    def _show(self, i: int, frame: RGBDFrame, mesh=None) -> None:
-        """Hand the viewer frame ``i`` (or, with ``mesh``, the finished map); a viewer that
-        fails is dropped with a warning, the run goes on."""
+    def _to_viewer(self, method: str, *args) -> None:
+        """Call the viewer's ``method`` (``frame`` or ``finish``); a viewer that fails is
+        dropped with a warning, the run goes on."""
         if self.viewer is None:
             return
         try:
-            if mesh is not None:
-                self.viewer.finish(mesh)
-            else:
-                with self._stage("viewer"):
-                    self.viewer.frame(self, i, frame)
+            with self._stage("viewer"):
+                getattr(self.viewer, method)(*args)
         except Exception as e:  # the viewer is never worth a run
             log.warning(f"viewer stopped: {type(e).__name__}: {e}")
             self.viewer = None

@@ -34,10 +34,13 @@ def _viser():
 
 def _wxyz_position(T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """viser's frame of an OpenCV camera-to-world pose: quaternion (w, x, y, z), position."""
-    from scipy.spatial.transform import Rotation
+    import torch
 
-    q = Rotation.from_matrix(np.asarray(T_wc, dtype=np.float64)[:3, :3]).as_quat()  # x y z w
-    return np.array([q[3], q[0], q[1], q[2]]), np.asarray(T_wc, dtype=np.float64)[:3, 3]
+    from neslam.geometry import matrix_to_quat_xyzw
+
+    T = np.asarray(T_wc, dtype=np.float64)
+    q = matrix_to_quat_xyzw(torch.from_numpy(T[:3, :3])).numpy()
+    return q[[3, 0, 1, 2]], T[:3, 3]
 
 
 def _thumb(color: np.ndarray) -> np.ndarray:
@@ -56,14 +59,14 @@ def keyframe_points(pose: np.ndarray, depth: np.ndarray, color: np.ndarray, intr
     generators)."""
     import torch
 
-    from neslam.geometry import backproject_depth, transform_points
+    from neslam.geometry import depth_to_world_points
 
     d = torch.as_tensor(np.asarray(depth, dtype=np.float32))
-    cam = backproject_depth(d[None, None], intrinsics.matrix_tensor())[0]  # (3, H, W)
-    cam = cam[:, ::step, ::step].reshape(3, -1).T
+    T = torch.as_tensor(np.asarray(pose), dtype=torch.float32)
+    pts = depth_to_world_points(d[None, None], intrinsics.matrix_tensor(), T[None])[0]
+    pts = pts.view(*d.shape, 3)[::step, ::step].reshape(-1, 3)
     keep = d[::step, ::step].reshape(-1) > 0
-    world = transform_points(torch.as_tensor(np.asarray(pose), dtype=torch.float32),
-                             cam[keep]).numpy()
+    world = pts[keep].numpy()
     rgb = np.asarray(color, dtype=np.float32)[::step, ::step].reshape(-1, 3)[keep.numpy()]
     return world.astype(np.float32), np.clip(rgb * 255, 0, 255).astype(np.uint8)
 
@@ -175,11 +178,9 @@ class LiveViewer:
         self.view.show_mesh(mesh)
 
 
-def view_run(root, port: int = 8080, seconds: float = 0.0):
-    """Serve the finished (or stopped) run in folder ``root`` from its checkpoint and mesh;
-    returns the :class:`RunViewer` when ``seconds`` is 0 (the caller keeps it alive),
-    else serves that long and closes it."""
-    import time
+def view_run(root, port: int = 8080) -> RunViewer:
+    """A :class:`RunViewer` serving the finished (or stopped) run in folder ``root`` from its
+    checkpoint and mesh; the caller keeps it alive and closes it."""
     from pathlib import Path
 
     import trimesh
@@ -196,9 +197,6 @@ def view_run(root, port: int = 8080, seconds: float = 0.0):
     mesh_file = Path(root) / "mesh.ply"
     if mesh_file.is_file():
         view.show_mesh(trimesh.load(mesh_file, process=False))
-    if seconds > 0:
-        time.sleep(seconds)
-        view.close()
     return view
 
 

@@ -1,5 +1,7 @@
 """Shared fixtures of the SLAM tests: one tiny synthetic room and fast configs."""
 
+import shutil
+
 import pytest
 
 from neslam.slam.config import load_config
@@ -34,3 +36,17 @@ def fast_cfg():
 @pytest.fixture(scope="session")
 def fast_overrides():
     return list(FAST)
+
+
+@pytest.fixture(scope="session")
+def chromium_path():
+    """The headless browser of the page tests, or None where it is not installed."""
+    return next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome")
+                 if shutil.which(n)), None)
+
+
+@pytest.fixture(scope="session")
+def chromium(chromium_path):
+    if chromium_path is None:
+        pytest.skip("no Chromium here (Debian: apt-get install chromium; .ci/run installs it)")
+    return chromium_path

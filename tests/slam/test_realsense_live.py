@@ -124,3 +124,10 @@ def test_a_live_run_tracks_the_camera_and_saves_its_folder(tiny_room, fast_overr
     stamps = [float(ln.split()[0]) for ln in lines]
     np.testing.assert_allclose(stamps, ds.timestamps()[:5], atol=1e-6)
     assert (out / "config.yaml").is_file()
+
+
+@pytest.mark.parametrize("flags,field", [(["--mapping-only"], "mapping_only"),
+                                         (["--max-frames", "0"], "max_frames")])
+def test_live_options_that_cannot_apply_are_refused(flags, field, capsys):
+    assert main(["run", "realsense://", *flags]) == 2
+    assert field in capsys.readouterr().err

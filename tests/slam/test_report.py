@@ -11,14 +11,6 @@ import pytest
 from neslam.cli import main
 
 
-def _chromium():
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        path = shutil.which(name)
-        if path:
-            return path
-    return None
-
-
 @pytest.fixture(scope="module")
 def reported_run(tiny_room, fast_overrides, tmp_path_factory):
     run = tmp_path_factory.mktemp("report") / "run"
@@ -71,12 +63,10 @@ def test_eval_traj_plot_writes_a_png(reported_run, tmp_path):
     assert img is not None and img.shape[0] > 400 and img.std() > 10
 
 
-def test_headless_chromium_renders_the_report(reported_run, tmp_path):
+def test_headless_chromium_renders_the_report(reported_run, tmp_path, chromium):
     import cv2
 
-    browser = _chromium()
-    if browser is None:
-        pytest.skip("no Chromium here (Debian: apt-get install chromium; .ci/run installs it)")
+    browser = chromium
     flags = [browser, "--headless=new", "--no-sandbox", "--disable-gpu",
              "--enable-unsafe-swiftshader", "--use-angle=swiftshader", "--window-size=1200,3200"]
     url = (reported_run / "report.html").resolve().as_uri()

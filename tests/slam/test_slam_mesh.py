@@ -87,14 +87,14 @@ def test_sdf_volume_in_threads_equals_one_thread():
 def test_grid_chunks_are_the_rows_of_the_whole_lattice():
     import numpy as np
 
-    from neslam.slam.mesh import grid_axes, grid_chunk, grid_points
+    from neslam.slam.mesh import grid_axes, grid_points, grid_rows
 
     lo, hi = np.array([-0.31, 0.2, 1.0]), np.array([0.5, 0.93, 1.6])
     pts, shape = grid_points(lo, hi, 0.07)
     axes = grid_axes(lo, hi, 0.07)
     assert tuple(len(a) for a in axes) == shape
     for s, e in [(0, 1), (0, 37), (53, 301), (len(pts) - 5, len(pts))]:
-        assert np.array_equal(grid_chunk(axes, s, e), pts[s:e])
+        assert np.array_equal(grid_rows(axes, np.arange(s, e)), pts[s:e])
 
 
 def test_decoding_only_near_what_keyframes_saw_gives_the_same_mesh():
@@ -115,5 +115,5 @@ def test_decoding_only_near_what_keyframes_saw_gives_the_same_mesh():
     np.testing.assert_allclose(fast.vertices, whole.vertices, atol=1e-6)
     lo, hi = M.observed_bounds(kfs, 0.08)
     lo, hi = np.maximum(lo, field.bounds[0].numpy()), np.minimum(hi, field.bounds[1].numpy())
-    mask = M.seen_lattice(M.grid_axes(lo, hi, 0.04), kfs, 0.1)
+    mask = M.seen_lattice(M.grid_axes(lo, hi, 0.04), 0.04, kfs, 0.1)
     assert 0.05 < mask.mean() < 0.9

@@ -1,7 +1,6 @@
 """The web viewer (viser): a finished run in headless Chromium, the live hook, busy ports."""
 
 import re
-import shutil
 import socket
 import subprocess
 
@@ -12,13 +11,6 @@ pytest.importorskip("viser", reason="the viewer extra: pip install 'neslam[viewe
 
 from neslam.cli import main  # noqa: E402
 from neslam.slam.viewer import RunViewer, keyframe_points, view_run  # noqa: E402
-
-
-def _chromium():
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        if shutil.which(name):
-            return shutil.which(name)
-    return None
 
 
 @pytest.fixture(scope="module")
@@ -72,12 +64,10 @@ def scene_parts(browser, url) -> set:
     return set(re.findall(r">/</span>(\w+)</div>", page))
 
 
-def test_headless_chromium_shows_a_finished_run(finished_run, tmp_path):
+def test_headless_chromium_shows_a_finished_run(finished_run, tmp_path, chromium):
     import cv2
 
-    browser = _chromium()
-    if browser is None:
-        pytest.skip("no Chromium here (Debian: apt-get install chromium; .ci/run installs it)")
+    browser = chromium
     view = view_run(finished_run, port=8190)
     try:
         assert len(view._keyframes) >= 2
@@ -98,7 +88,7 @@ def test_headless_chromium_shows_a_finished_run(finished_run, tmp_path):
 
 
 def test_the_live_viewer_sees_every_keyframe_and_changes_nothing(tiny_room, fast_overrides,
-                                                                tmp_path):
+                                                                tmp_path, chromium_path):
     from neslam.data import open_dataset
     from neslam.slam import NeSLAM
     from neslam.slam.config import load_config
@@ -115,9 +105,8 @@ def test_the_live_viewer_sees_every_keyframe_and_changes_nothing(tiny_room, fast
         assert watched.viewer is not None  # it never failed
         assert watched.viewer.view._keyframes == {kf.index for kf in watched.state.keyframes}
         assert watched.viewer.view._path_len == len(ds)
-        browser = _chromium()
-        if browser is not None:  # the live scene as a browser sees it at the end of the run
-            parts = scene_parts(browser, watched.viewer.view.url)
+        if chromium_path is not None:  # the live scene as a browser sees it at the run's end
+            parts = scene_parts(chromium_path, watched.viewer.view.url)
             assert {"path", "keyframes", "map", "current"} <= parts, parts
     finally:
         watched.viewer.view.close()
