@@ -63,6 +63,9 @@ class FieldConfig:
     max_extent: float = 100.0
     # points decoded per block by queries without gradients (renders, meshes)
     query_chunk: int = 16384
+    # "auto": the decoders' hidden layers run in a fused C kernel where it compiles
+    # (neslam.field.fused; float32 on the CPU); "torch": PyTorch ops only
+    kernel: str = "auto"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -99,6 +102,8 @@ class FieldConfig:
         if not (isinstance(self.query_chunk, int) and self.query_chunk >= 1):
             raise ConfigError("query_chunk", f"must be an integer >= 1, got "
                                              f"{self.query_chunk!r}")
+        if self.kernel not in ("auto", "torch"):
+            raise ConfigError("kernel", f"must be 'auto' or 'torch', got {self.kernel!r}")
         if self.margin < 0 or self.grid_init_std < 0:
             raise ConfigError("margin", "margin and grid_init_std must be >= 0")
         if self.beta_min >= self.beta_init:

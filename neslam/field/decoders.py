@@ -15,15 +15,25 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from neslam.field import fused
 from neslam.field.config import FieldConfig
 from neslam.field.encoding import GaussianFourierFeatures
+from neslam.field.grids import second_order
 
 
 class SkipMLP(nn.Module):
-    """``n_layers`` ReLU layers of width ``hidden``; layer ``skip`` also sees the input again."""
+    """``n_layers`` ReLU layers of width ``hidden``; layer ``skip`` also sees the input again.
 
-    def __init__(self, in_dim: int, hidden: int, n_layers: int, skip: int, out_dim: int):
+    ``kernel="auto"`` runs the layers after the first matmul in the fused C kernel
+    (:mod:`neslam.field.fused`) for float32 CPU inputs, except where a second derivative is
+    asked for (:func:`~neslam.field.grids.twice_differentiable`); ``"torch"`` always runs
+    PyTorch ops, the reference the kernel is tested against.
+    """
+
+    def __init__(self, in_dim: int, hidden: int, n_layers: int, skip: int, out_dim: int,
+                 kernel: str = "auto"):
         super().__init__()
+        self.kernel = kernel
         self.skip = skip if 0 < skip < n_layers else -1
         dims = [in_dim] + [hidden + (in_dim if i == self.skip else 0) for i in range(1, n_layers)]
         self.layers = nn.ModuleList(nn.Linear(d, hidden) for d in dims)
@@ -31,6 +41,9 @@ class SkipMLP(nn.Module):
 
     def forward(self, inp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(N, in_dim)`` -> head output ``(N, out_dim)`` and last hidden ``(N, hidden)``."""
+        lib = self._fused(inp)
+        if lib is not None:
+            return self._forward_fused(lib, inp)
         first = self.layers[0]
         if self.skip < 0:
             h = torch.relu(first(inp))
@@ -50,6 +63,28 @@ class SkipMLP(nn.Module):
                 h = torch.relu(layer(h))
         return self.head(h), h
 
+    def _fused(self, inp: torch.Tensor):
+        if self.kernel == "torch" or not fused.usable(inp) or second_order():
+            return None
+        return fused.library(self.layers[0].weight.shape[0])
+
+    def _forward_fused(self, lib, inp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        first = self.layers[0]
+        hidden = first.weight.shape[0]
+        w = first.weight
+        if self.skip > 0:  # the skip layer's input columns ride on the first matmul
+            w = torch.cat([w, self.layers[self.skip].weight[:, hidden:]])
+        pre = F.linear(inp, w)
+        biases = [layer.bias for layer in self.layers]
+        hidden_w = [layer.weight[:, :hidden] for layer in self.layers[1:]]
+        head = (self.head.weight, self.head.bias)
+        if torch.is_grad_enabled() and (pre.requires_grad
+                                        or any(p.requires_grad for p in self.parameters())):
+            return fused.FusedChain.apply(lib, self.skip, len(biases), pre, *biases,
+                                          *hidden_w, *head)
+        out, h, _ = fused.chain_forward(lib, pre, self.skip, biases, hidden_w, *head)
+        return out, h
+
 
 class GeometryDecoder(nn.Module):
     """Decodes ``n_inputs`` grid features at ``x`` to an SDF (or occupancy logit) and ``z``."""
@@ -62,7 +97,7 @@ class GeometryDecoder(nn.Module):
             cfg.fourier_features, cfg.fourier_scale, cfg.fourier_seed + seed_offset
         )
         in_dim = self.pe.out_dim + n_inputs * cfg.channels
-        self.mlp = SkipMLP(in_dim, cfg.hidden, cfg.n_layers, cfg.skip, 1)
+        self.mlp = SkipMLP(in_dim, cfg.hidden, cfg.n_layers, cfg.skip, 1, cfg.kernel)
 
     def forward(self, x: torch.Tensor, *features: torch.Tensor):
         """Points ``(N, 3)`` and features ``(N, C)`` each -> ``(N,)`` value, ``(N, hidden)`` z."""
@@ -83,7 +118,7 @@ class ColorDecoder(nn.Module):
             cfg.fourier_features, cfg.color_fourier_scale, cfg.fourier_seed + 3
         )
         in_dim = self.pe.out_dim + 3 * cfg.hidden + cfg.grid_channels("color")
-        self.mlp = SkipMLP(in_dim, cfg.hidden, cfg.color_layers, cfg.skip, 3)
+        self.mlp = SkipMLP(in_dim, cfg.hidden, cfg.color_layers, cfg.skip, 3, cfg.kernel)
 
     def forward(self, x, z0, z1, z2, feat) -> torch.Tensor:
         raw, _ = self.mlp(torch.cat([*self.pe.parts(x), z0, z1, z2, feat], dim=-1))

@@ -64,13 +64,14 @@ class NeuralField(nn.Module):
         self._gen = torch.Generator().manual_seed(cfg.seed)
         self.grids = nn.ModuleDict({
             lvl: FeatureGrid(cfg.voxel(lvl), cfg.grid_channels(lvl), self._grid_bounds(lvl, b),
-                             cfg.grid_init_std, self._gen)
+                             cfg.grid_init_std, self._gen, cfg.kernel)
             for lvl in STAGES if lvl != "color" or cfg.color_encoding == "grid"
         })
         if cfg.color_encoding == "hash":
             self.grids["color"] = HashGrid(cfg.hash_levels, cfg.hash_features,
                                            cfg.hash_log2_table, cfg.hash_coarsest,
-                                           cfg.hash_finest, generator=self._gen)
+                                           cfg.hash_finest, generator=self._gen,
+                                           kernel=cfg.kernel)
         self.decoders = build_geometry_decoders(cfg)
         self.color_decoder = ColorDecoder(cfg)
         # Unconstrained; the density uses |beta| + beta_min (see effective_beta).
@@ -169,18 +170,25 @@ class NeuralField(nn.Module):
             p.requires_grad_(color_decoder)
 
     @contextlib.contextmanager
-    def frozen(self):
-        """Inside the block no parameter requires grad, so a backward pass to the query
-        points (tracking's pose) computes no map gradient; the flags are restored after."""
+    def keep_trainable(self):
+        """Restore every parameter's requires_grad flag after the block, which may change
+        them (e.g. :meth:`set_trainable` per mapping stage)."""
         params = list(self.parameters())
         before = [p.requires_grad for p in params]
-        for p in params:
-            p.requires_grad_(False)
         try:
             yield self
         finally:
             for p, flag in zip(params, before):
                 p.requires_grad_(flag)
+
+    @contextlib.contextmanager
+    def frozen(self):
+        """Inside the block no parameter requires grad, so a backward pass to the query
+        points (tracking's pose) computes no map gradient; the flags are restored after."""
+        with self.keep_trainable():
+            for p in self.parameters():
+                p.requires_grad_(False)
+            yield self
 
     def color_decoder_parameters(self) -> list[nn.Parameter]:
         return list(self.color_decoder.parameters())
@@ -252,11 +260,15 @@ class NeuralField(nn.Module):
         """``(N,)`` bool: the point lies in the bounds."""
         return ((x >= self._bounds[0]) & (x <= self._bounds[1])).all(dim=-1)
 
-    def query(self, x: torch.Tensor, stage: str = "fine") -> dict[str, torch.Tensor]:
+    def query(self, x: torch.Tensor, stage: str = "fine",
+              coarse: bool = True) -> dict[str, torch.Tensor]:
         """Decode world points ``(N, 3)``.
 
         Returns ``sdf_coarse``, ``sdf_mid``, ``sdf`` ``(N,)`` (``sdf`` = mid + fine residual, or
         mid when ``stage == "mid"``) and, for ``stage == "color"``, ``color`` ``(N, 3)``.
+        ``coarse=False`` skips the coarse decoder (no ``sdf_coarse`` / ``occupancy_coarse``)
+        for callers that never read it; the colour decoder needs it, so ``"color"`` always
+        decodes it.
         With ``cfg.sdf = False`` the ``sdf*`` keys hold negated occupancy logits (positive in
         free space, zero level = occupancy 0.5) and ``occupancy_coarse``, ``occupancy_mid``,
         ``occupancy`` hold probabilities. Points outside the bounds decode as empty space.
@@ -269,14 +281,17 @@ class NeuralField(nn.Module):
         if x.shape[0] > chunk and not torch.is_grad_enabled():
             # blocks of cfg.query_chunk points keep the MLP activations in the CPU caches:
             # ~1.8x faster renders and meshes (no gain with gradients, which keep them all)
-            parts = [self._query(c, stage) for c in torch.split(x, chunk)]
+            parts = [self._query(c, stage, coarse) for c in torch.split(x, chunk)]
             return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
-        return self._query(x, stage)
+        return self._query(x, stage, coarse)
 
-    def _query(self, x: torch.Tensor, stage: str) -> dict[str, torch.Tensor]:
+    def _query(self, x: torch.Tensor, stage: str, coarse: bool = True
+               ) -> dict[str, torch.Tensor]:
         g, d = self.grids, self.decoders
         inside = self.inside(x)
-        s_c, z0 = d["coarse"](x, g["coarse"](x))
+        s_c = z0 = None
+        if coarse or stage == "color":
+            s_c, z0 = d["coarse"](x, g["coarse"](x))
         f_m = g["mid"](x)
         s_m, z1 = d["mid"](x, f_m)
         if stage == "mid":
@@ -284,16 +299,19 @@ class NeuralField(nn.Module):
         else:
             r, z2 = d["fine"](x, f_m, g["fine"](x))
             s = s_m + r
+        levels = {"_coarse": s_c, "_mid": s_m, "": s}
+        if s_c is None:
+            del levels["_coarse"]
         if self.cfg.sdf:
             empty = torch.full_like(s, self.cfg.truncation)
-            s_c, s_m, s = (torch.where(inside, v, empty) for v in (s_c, s_m, s))
-            out = {"sdf_coarse": s_c, "sdf_mid": s_m, "sdf": s}
+            out = {f"sdf{k}": torch.where(inside, v, empty) for k, v in levels.items()}
         else:
             empty = torch.full_like(s, self.cfg.occupancy_empty_logit)
-            l_c, l_m, l = (torch.where(inside, v, empty) for v in (s_c, s_m, s))
-            out = {"sdf_coarse": -l_c, "sdf_mid": -l_m, "sdf": -l,
-                   "occupancy_coarse": torch.sigmoid(l_c), "occupancy_mid": torch.sigmoid(l_m),
-                   "occupancy": torch.sigmoid(l)}
+            out = {}
+            for k, v in levels.items():
+                logit = torch.where(inside, v, empty)
+                out[f"sdf{k}"] = -logit
+                out[f"occupancy{k}"] = torch.sigmoid(logit)
         if stage == "color":
             rgb = self.color_decoder(x, z0, z1, z2, g["color"](x))
             out["color"] = torch.where(inside[:, None], rgb, torch.zeros_like(rgb))
@@ -301,8 +319,9 @@ class NeuralField(nn.Module):
 
     def _chunked(self, x: torch.Tensor, stage: str, key: str, chunk: int) -> torch.Tensor:
         if x.shape[0] <= chunk:
-            return self.query(x, stage)[key]
-        return torch.cat([self.query(c, stage)[key] for c in torch.split(x, chunk)])
+            return self.query(x, stage, coarse=False)[key]
+        return torch.cat([self.query(c, stage, coarse=False)[key]
+                          for c in torch.split(x, chunk)])
 
     def sdf(self, x: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
         """Fine SDF ``(N,)`` at world points ``(N, 3)`` (mesh extraction, Eikonal)."""

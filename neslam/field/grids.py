@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from neslam.errors import ShapeError
+from neslam.field import fused
 
 
 def lattice_range(bounds: torch.Tensor, voxel: float) -> tuple[list[int], list[int]]:
@@ -50,6 +51,11 @@ def twice_differentiable():
         _STATE.second_order = prev
 
 
+def second_order() -> bool:
+    """True inside :func:`twice_differentiable` (in this thread)."""
+    return getattr(_STATE, "second_order", False)
+
+
 def corner_weights(f: torch.Tensor) -> torch.Tensor:
     """Trilinear weights ``(..., 8)`` of a cell's corners, in ``_CORNERS`` order (x fastest),
     from the fractional position ``f`` ``(..., 3)`` (x, y, z) of points in their cells."""
@@ -79,7 +85,7 @@ def trilinear(volume: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
 
 
 def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
-                    u: torch.Tensor) -> torch.Tensor:
+                    u: torch.Tensor, kernel: str = "auto") -> torch.Tensor:
     """Trilinear lookup in a channel-last grid: ``table`` ``(Dz * Dy * Dx, C)`` (row of vertex
     ``(x, y, z)`` = ``(z * Dy + y) * Dx + x``), ``dims = (Dx, Dy, Dz)``, vertex coordinates
     ``u`` ``(N, 3)`` -> ``(N, C)``; border values outside, as :func:`trilinear`.
@@ -88,7 +94,8 @@ def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
     ``grid_sample`` scatters point by point and took ~60 % of a mapping step. The sum is
     ``F.embedding_bag`` with per-corner weights (:class:`_CellCornerSum`); under
     :func:`twice_differentiable` it is an explicit gather and product instead, slower but
-    differentiable to any order.
+    differentiable to any order. ``kernel="auto"`` runs float32 CPU lookups outside that block
+    in the fused C kernel (:class:`neslam.field.fused.FusedTrilinear`); ``"torch"`` never.
     """
     if u.dim() != 2 or u.shape[-1] != 3:
         raise ShapeError(f"trilinear query must be (N, 3), got {tuple(u.shape)}")
@@ -97,6 +104,10 @@ def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
         raise ShapeError(f"table must be ({dx * dy * dz}, C) for dims {dims}, got "
                          f"{tuple(table.shape)}")
     C = table.shape[1]
+    if kernel == "auto" and not second_order() and fused.usable(table) and fused.usable(u):
+        lib = fused.library()
+        if lib is not None:
+            return fused.FusedTrilinear.apply(lib, table, (dx, dy, dz), u)
     hi = u.new_tensor([dx - 1, dy - 1, dz - 1])
     u = torch.minimum(torch.maximum(u, torch.zeros_like(hi)), hi)
     # the cell's first corner; clamped so a point on the last vertex uses the last cell
@@ -107,7 +118,7 @@ def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
     offs = [(z * dy + y) * dx + x for x, y, z in _CORNERS]
     idx = base[:, None] + torch.tensor(offs, device=u.device)  # (N, 8)
     w = corner_weights(f).to(table.dtype)
-    if getattr(_STATE, "second_order", False):
+    if second_order():
         vals = table.index_select(0, idx.reshape(-1)).view(-1, 8, C)
         # a product and sum: a batched (1 x 8) @ (8 x C) matmul is ~5x slower here
         return (vals * w[..., None]).sum(1)
@@ -196,8 +207,10 @@ class FeatureGrid(nn.Module):
         bounds: torch.Tensor,
         init_std: float = 0.01,
         generator: torch.Generator | None = None,
+        kernel: str = "auto",
     ):
         super().__init__()
+        self.kernel = kernel  # see trilinear_table
         self.voxel = float(voxel)
         self.channels = int(channels)
         self.init_std = float(init_std)
@@ -245,7 +258,7 @@ class FeatureGrid(nn.Module):
         if x.dim() != 2 or x.shape[-1] != 3:
             raise ShapeError(f"grid query points must be (N, 3), got {tuple(x.shape)}")
         return trilinear_table(self.feat.view(-1, self.channels), self.dims,
-                               self.vertex_coords(x))
+                               self.vertex_coords(x), self.kernel)
 
     @torch.no_grad()
     def reallocate(self, bounds: torch.Tensor, generator: torch.Generator | None = None) -> bool:

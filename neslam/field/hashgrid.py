@@ -16,7 +16,8 @@ import torch
 from torch import nn
 
 from neslam.errors import ShapeError
-from neslam.field.grids import corner_weights, weighted_row_sum
+from neslam.field import fused
+from neslam.field.grids import corner_weights, second_order, weighted_row_sum
 
 # the spatial hash primes of Teschner et al. 2003 (Instant-NGP's choice), first one 1
 _PRIMES = (1, 2654435761, 805459861)
@@ -50,8 +51,9 @@ class HashGrid(nn.Module):
 
     def __init__(self, levels: int = 4, features: int = 4, log2_table: int = 16,
                  coarsest: float = 0.16, finest: float = 0.02, init_std: float = 1e-4,
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, kernel: str = "auto"):
         super().__init__()
+        self.kernel = kernel  # "auto": float32 CPU lookups in C (neslam.field.fused)
         if levels < 1 or features < 1 or not 4 <= log2_table <= 26:
             raise ValueError("HashGrid needs levels >= 1, features >= 1, 4 <= log2_table <= 26")
         if not (0 < finest <= coarsest and math.isfinite(coarsest)):
@@ -71,6 +73,11 @@ class HashGrid(nn.Module):
         """Features ``(N, levels * features)`` at world points ``(N, 3)``."""
         if x.dim() != 2 or x.shape[-1] != 3:
             raise ShapeError(f"hash grid query points must be (N, 3), got {tuple(x.shape)}")
+        if (self.kernel == "auto" and not second_order() and fused.usable(x)
+                and fused.usable(self.feat)):
+            lib = fused.library()
+            if lib is not None:
+                return fused.FusedHash.apply(lib, self.feat, self.inv_voxel, x)
         n, L = x.shape[0], self.levels
         u = x[:, None, :] * self.inv_voxel.to(x)[None, :, None]  # (N, L, 3) lattice coords
         i0 = u.detach().floor()

@@ -27,7 +27,7 @@ def _rendered_prior(field, o, d, near, far, n_strat, n_surface, passes, stage):
                                   rendered_depth=depth, rendered_std=std)
             # Surface samples are ~2.5 std / n_surface apart near the mean.
             floor = std * 2.5 / max(n_surface, 1)
-        out = render_rays(field, o, d, t, stage)
+        out = render_rays(field, o, d, t, stage, coarse=False)
         hit = out["acc"] > 0.5
         depth = torch.where(hit, out["depth"] / out["acc"].clamp_min(1e-6), 0.0)
         std = torch.maximum(out["var"].clamp_min(0).sqrt(), floor)
@@ -94,7 +94,7 @@ def render_image(
                 "mid" if stage == "mid" else "fine")
         t = sample_along_rays(nr, fr, n_strat, n_surface, p_d, p_s, perturb=False,
                               rendered_depth=rd, rendered_std=rs)
-        out = render_rays(field, o, d, t, stage)
+        out = render_rays(field, o, d, t, stage, coarse=False)
         out["std"] = out["var"].clamp_min(0).sqrt()
         for k in keys:
             parts[k].append(out[k])

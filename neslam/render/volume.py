@@ -51,7 +51,8 @@ def expected_depth(weights: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor
 
 
 def render_rays(
-    field, origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor, stage: str = "color"
+    field, origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor, stage: str = "color",
+    coarse: bool = True,
 ) -> dict[str, torch.Tensor]:
     """Render ``N`` rays of a :class:`~neslam.field.NeuralField` at sample distances ``t``.
 
@@ -60,6 +61,7 @@ def render_rays(
             normalised, so ``t`` is depth).
         t: ``(N, K)`` sorted sample depths (:func:`neslam.render.sample_along_rays`).
         stage: ``"mid"``, ``"fine"`` or ``"color"`` (see ``NeuralField.query``).
+        coarse: False skips the coarse level (no ``*_coarse`` outputs) where nothing reads it.
 
     Returns:
         ``depth``, ``var`` (fine, S^2), ``depth_coarse``, ``var_coarse`` ``(N,)``,
@@ -67,7 +69,8 @@ def render_rays(
         weights), and ``color`` ``(N, 3)`` only for ``stage == "color"``.
     """
     check_rays(origins, dirs, t)
-    return composite(field, query_samples(field, origins, dirs, t, stage), t, dirs, stage)
+    q = query_samples(field, origins, dirs, t, stage, coarse)
+    return composite(field, q, t, dirs, stage)
 
 
 def check_rays(origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor) -> None:
@@ -79,10 +82,10 @@ def check_rays(origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor) -> No
 
 
 def query_samples(field, origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor,
-                  stage: str) -> dict[str, torch.Tensor]:
+                  stage: str, coarse: bool = True) -> dict[str, torch.Tensor]:
     """``field.query`` at the ``(N, K)`` samples ``origins + t dirs``; values ``(N * K, ...)``."""
     pts = origins[:, None, :] + t[..., None] * dirs[:, None, :]
-    return field.query(pts.reshape(-1, 3), stage)
+    return field.query(pts.reshape(-1, 3), stage, coarse)
 
 
 def composite(field, q: dict, t: torch.Tensor, dirs: torch.Tensor, stage: str = "color"
@@ -91,24 +94,27 @@ def composite(field, q: dict, t: torch.Tensor, dirs: torch.Tensor, stage: str = 
 
     ``q`` may come from a deeper query than ``stage`` (the mapper decodes the fine SDF in its
     mid stage for the SDF supervision): a ``"mid"`` stage then renders ``sdf_mid``, exactly as
-    a mid query would. Returns what :func:`render_rays` returns.
+    a mid query would; a ``q`` without ``sdf_coarse`` gives no ``*_coarse`` outputs. Returns
+    what :func:`render_rays` returns.
     """
     n, k = t.shape
     sdf = (q["sdf_mid"] if stage == "mid" else q["sdf"]).view(n, k)
-    sdf_c = q["sdf_coarse"].view(n, k)
     if field.cfg.sdf:
         beta = effective_beta(field.beta, field.cfg.beta_min)
         norm = dirs.norm(dim=-1)
-        w = sdf_weights(sdf, t, norm, beta)
-        w_c = sdf_weights(sdf_c, t, norm, beta)
+
+        def weights(s):
+            return sdf_weights(s, t, norm, beta)
     else:
-        # The sdf* keys of the occupancy variant are negated logits.
-        w = occupancy_weights(-sdf)
-        w_c = occupancy_weights(-sdf_c)
+        def weights(s):  # the sdf* keys of the occupancy variant are negated logits
+            return occupancy_weights(-s)
+    w = weights(sdf)
     depth, var = expected_depth(w, t)
-    depth_c, var_c = expected_depth(w_c, t)
-    out = {"depth": depth, "var": var, "depth_coarse": depth_c, "var_coarse": var_c,
-           "weights": w, "weights_coarse": w_c, "sdf": sdf, "acc": w.sum(-1)}
+    out = {"depth": depth, "var": var, "weights": w, "sdf": sdf, "acc": w.sum(-1)}
+    if "sdf_coarse" in q:
+        w_c = weights(q["sdf_coarse"].view(n, k))
+        depth_c, var_c = expected_depth(w_c, t)
+        out.update(depth_coarse=depth_c, var_coarse=var_c, weights_coarse=w_c)
     if stage == "color" and "color" in q:
         out["color"] = (w[..., None] * q["color"].view(n, k, 3)).sum(1)
     return out

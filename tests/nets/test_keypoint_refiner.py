@@ -136,7 +136,7 @@ def test_field_render_with_a_warped_keyframe_prior_needs_one_pass():
     class Counting(TiltedPlaneField):
         points = 0
 
-        def query(self, x, stage="fine"):
+        def query(self, x, stage="fine", coarse=True):
             Counting.points += x.reshape(-1, 3).shape[0]
             return super().query(x, stage)
 

@@ -24,7 +24,7 @@ class TiltedPlaneField(nn.Module):
     def bounds(self):
         return self._bounds
 
-    def query(self, x, stage="fine"):
+    def query(self, x, stage="fine", coarse=True):
         s = self.c - x @ self.n
         out = {"sdf": s, "sdf_mid": s, "sdf_coarse": s}
         if stage == "color":

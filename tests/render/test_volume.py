@@ -23,7 +23,7 @@ class PlaneField(nn.Module):
     def bounds(self):
         return self._bounds
 
-    def query(self, x, stage="fine"):
+    def query(self, x, stage="fine", coarse=True):
         s = self.z0 - x[:, 2]
         if not self.cfg.sdf:
             s = s * 200.0  # negated occupancy logit, sharp step at the plane
@@ -42,7 +42,7 @@ class TableField(nn.Module):
         self.cfg = SimpleNamespace(sdf=True, beta_min=0.0)
         self.beta = torch.tensor(0.05, dtype=table.dtype)
 
-    def query(self, x, stage="fine"):
+    def query(self, x, stage="fine", coarse=True):
         return {"sdf": self.table.reshape(-1), "sdf_coarse": 0.5 * self.table.reshape(-1)}
 
 

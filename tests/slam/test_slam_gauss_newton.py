@@ -39,7 +39,7 @@ class BoxRoomField(nn.Module):
             3 * torch.sin(7 * x[:, 1] + 4 * x[:, 2]),
             3 * torch.sin(5 * x[:, 2] - 6 * x[:, 0])], -1))
 
-    def query(self, x, stage="fine"):
+    def query(self, x, stage="fine", coarse=True):
         walls = torch.stack([x[:, 0] + 1, 1 - x[:, 0], x[:, 1] + 1, 1 - x[:, 1],
                              x[:, 2] + 1, 3 - x[:, 2]], -1)
         s = walls.min(-1).values

@@ -19,7 +19,7 @@ class Wall:
         self.beta = torch.tensor(1e-3)
         self.bounds = torch.tensor([[-5.0, -5.0, 0.0], [5.0, 5.0, 4.0]])
 
-    def query(self, x, stage="fine"):
+    def query(self, x, stage="fine", coarse=True):
         s = (2.0 - x[:, 2]).clamp(-0.3, 0.3)
         out = {"sdf_coarse": s, "sdf_mid": s, "sdf": s}
         if stage == "color":
