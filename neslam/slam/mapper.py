@@ -142,21 +142,18 @@ SDF_KEYS = ("sdf_coarse", "sdf_mid", "sdf")
 
 def sdf_l1_sum(q: dict, t: torch.Tensor, depth: torch.Tensor, band: float,
                truncation: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Summed L1 of the coarse (where ``q`` has it), mid and fine SDF of ``q`` (a query at
-    the ``(P, K)`` samples ``t``) against :func:`projective_sdf_target`, and the number of
-    supervised samples."""
+    """Summed L1 of the coarse, mid and fine SDF of ``q`` (a query at the ``(P, K)`` samples
+    ``t``) against :func:`projective_sdf_target`, and the number of supervised samples."""
     target, seen = projective_sdf_target(t, depth, band, truncation)
     target, seen = target.reshape(-1), seen.reshape(-1)
     loss = 0.0
-    for key in (k for k in SDF_KEYS if k in q):
+    for key in SDF_KEYS:
         loss = loss + torch.where(seen, (q[key] - target).abs(), torch.zeros_like(target)).sum()
     return loss, seen.sum()
 
 
-def sdf_supervision(field, origins, dirs, t, depth, band: float,
-                    coarse: bool = True) -> torch.Tensor:
-    """Mean L1 of the coarse (``coarse=True``), mid and fine SDF against
-    :func:`projective_sdf_target`.
+def sdf_supervision(field, origins, dirs, t, depth, band: float) -> torch.Tensor:
+    """Mean L1 of the coarse, mid and fine SDF against :func:`projective_sdf_target`.
 
     Not in the paper, which uses rendering losses only. Its decoders here were pretrained
     with exactly this L1 on all three levels (neslam.field.pretrain), and with rendering
@@ -164,7 +161,7 @@ def sdf_supervision(field, origins, dirs, t, depth, band: float,
     error after 60 iterations, most seeds never leaving "opaque everywhere"), so this term
     is what lets a few CPU iterations build a usable map, as in Co-SLAM / ESLAM.
     """
-    q = query_samples(field, origins, dirs, t, "fine", coarse)
+    q = query_samples(field, origins, dirs, t, "fine")
     loss, n = sdf_l1_sum(q, t, depth, band, field.cfg.truncation)
     return loss / n.clamp_min(1)
 
@@ -273,12 +270,10 @@ class Mapper:
         n = min(m.n_pixels, n_all)
         k = min(m.sdf_rays, n_all) if m.sdf_weight > 0 and m.sdf_rays > 0 else 0
         rays_r, t = rays.head(n), t_all[:n]
-        # the coarse grid trains in the colour stage only: before it, its decoding is waste
-        coarse = stage == "color"
         # One decoding serves the rendering and the SDF supervision of the same samples; the
         # supervision needs the fine SDF even in the mid stage, which renders sdf_mid from it.
         q = query_samples(self.field, rays_r.origins, rays_r.dirs, t,
-                          "color" if stage == "color" else ("fine" if k else stage), coarse)
+                          "color" if stage == "color" else ("fine" if k else stage))
         out = composite(self.field, q, t, rays_r.dirs, stage)
         # A ray that stops at its first sample has S_hat^2 ~ 0, and (D_hat - D)^2 / S_hat^2
         # then swamps every other term; the variance floor keeps the NLL a bounded weighted L2.
@@ -298,12 +293,12 @@ class Mapper:
             # (query, samples, depth) of: the free-space samples, the decoded render samples,
             # and the render samples of supervised rays past the rendered prefix
             groups = [(query_samples(self.field, rays.origins[:k], rays.dirs[:k], t_free,
-                                     "fine", coarse), t_free, d_k),
-                      ({key: q[key].view(n, -1)[:j].reshape(-1) for key in SDF_KEYS if key in q},
+                                     "fine"), t_free, d_k),
+                      ({key: q[key].view(n, -1)[:j].reshape(-1) for key in SDF_KEYS},
                        t[:j], d_k[:j])]
             if k > n:
                 groups.append((query_samples(self.field, rays.origins[n:k], rays.dirs[n:k],
-                                             t_all[n:k], "fine", coarse), t_all[n:k], d_k[n:]))
+                                             t_all[n:k], "fine"), t_all[n:k], d_k[n:]))
             sums = [sdf_l1_sum(q_g, t_g, d_g, m.sdf_band, trunc) for q_g, t_g, d_g in groups]
             l_s = sum(s for s, _ in sums) / sum(c for _, c in sums).clamp_min(1)
             loss = loss + m.sdf_weight * l_s
@@ -336,33 +331,6 @@ class Mapper:
                                   t_cfg.min_valid_pixels)
         return loss, {k: float(v.detach()) for k, v in parts.items()}, l_pose
 
-    def _step(self, window: list[Keyframe], opt, stage: str, ba: bool) -> tuple[dict, bool]:
-        """One mapping iteration on ``window`` at ``stage``: its loss parts, and False when
-        its loss was not finite (then nothing is applied)."""
-        m = self.cfg.mapping
-        # poses move only once the map has its colour stage, as in NICE-SLAM: the mid and
-        # fine stages rebuild geometry the poses would otherwise chase
-        use_ba = ba and stage == "color"
-        rays = sample_window_rays(window, self.rays_per_iter(), self.gen_cpu,
-                                  m.current_ratio, self.ba.poses() if use_ba else None)
-        holes = (sample_window_holes(window, m.hole_rays, m.hole_std, self.gen_cpu)
-                 if stage == "color" and m.hole_rays > 0 else None)
-        loss, parts, l_pose = self._loss(rays, stage, use_ba, holes)
-        opt.zero_grad(set_to_none=True)
-        if not torch.isfinite(loss) or (use_ba and not torch.isfinite(l_pose)):
-            return parts, False  # a non-finite batch would poison Adam's moments: skip it
-        if use_ba:
-            # The poses follow the tracking loss, not the mapping loss: the mapping NLL
-            # ignores residuals within the prior's S and floors the rendered variance, so
-            # on a map fitted to one view it barely changes with a 2 cm / 0.8 deg error
-            # and Adam walks the pose away instead of back (measured on the tiny room)
-            (g,) = torch.autograd.grad(l_pose, [self.ba.delta], retain_graph=True)
-        loss.backward()
-        opt.step()
-        if use_ba:
-            self.ba.step(g)
-        return parts, True
-
     def optimize(self, window: list[Keyframe], iters: int, on_iter=None) -> dict:
         """Run ``iters`` mapping iterations on ``window``; returns the last losses, with
         ``skipped_nonfinite`` (iterations whose loss was NaN / inf, not applied) and
@@ -383,18 +351,38 @@ class Mapper:
         skipped = 0
         ba = self.ba is not None and self.ba.begin(window)
         self.refined = {}
-        # a grid gets gradients (and Adam moments) only in the stages that train it: the
-        # backward then skips the coarse and fine grids early on
-        with self.field.keep_trainable():
-            for it in range(iters):
-                if on_iter is not None and it > 0:
-                    on_iter(it)
-                stage = stage_of(it, iters, m.mid_ratio, m.fine_ratio)
-                self.field.set_trainable(stage, color_decoder=True)
-                for group in opt.param_groups:
-                    group["lr"] = lrs[stage].get(group["name"], 0.0)
-                parts, applied = self._step(window, opt, stage, ba)
-                skipped += not applied
+        # every grid gets gradients in every stage, and Adam moves its moments at lr 0: giving
+        # a grid gradients only in the stages that train it (fresh moments, sign-sized first
+        # steps) doubled the tiny room's tracking error (measured), though it was 15 % faster
+        for it in range(iters):
+            if on_iter is not None and it > 0:
+                on_iter(it)
+            stage = stage_of(it, iters, m.mid_ratio, m.fine_ratio)
+            for group in opt.param_groups:
+                group["lr"] = lrs[stage].get(group["name"], 0.0)
+            # poses move only once the map has its colour stage, as in NICE-SLAM: the mid and
+            # fine stages rebuild geometry the poses would otherwise chase
+            use_ba = ba and stage == "color"
+            rays = sample_window_rays(window, self.rays_per_iter(), self.gen_cpu,
+                                      m.current_ratio, self.ba.poses() if use_ba else None)
+            holes = (sample_window_holes(window, m.hole_rays, m.hole_std, self.gen_cpu)
+                     if stage == "color" and m.hole_rays > 0 else None)
+            loss, parts, l_pose = self._loss(rays, stage, use_ba, holes)
+            opt.zero_grad(set_to_none=True)
+            if not torch.isfinite(loss) or (use_ba and not torch.isfinite(l_pose)):
+                # A non-finite batch would poison Adam's moments: skip it.
+                skipped += 1
+                continue
+            if use_ba:
+                # The poses follow the tracking loss, not the mapping loss: the mapping NLL
+                # ignores residuals within the prior's S and floors the rendered variance, so
+                # on a map fitted to one view it barely changes with a 2 cm / 0.8 deg error
+                # and Adam walks the pose away instead of back (measured on the tiny room)
+                (g,) = torch.autograd.grad(l_pose, [self.ba.delta], retain_graph=True)
+            loss.backward()
+            opt.step()
+            if use_ba:
+                self.ba.step(g)
         parts["skipped_nonfinite"] = skipped
         self.stats.skipped_nonfinite += skipped
         diverged = not all(bool(torch.isfinite(p).all()) for p in trained)

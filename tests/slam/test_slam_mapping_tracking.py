@@ -241,9 +241,8 @@ def reference_mapping_loss(mapper, rays, stage):
     u = torch.rand(k, m.sdf_samples, generator=mapper.gen_cpu)
     d_k = rays.depth[:k]
     t_s = torch.cat([r.near + u * (d_k[:, None] + m.sdf_band - r.near), t_all[:k]], 1)
-    # the coarse level trains in the colour stage only, so only there is it decoded
     loss = loss + m.sdf_weight * sdf_supervision(f, rays.origins[:k], rays.dirs[:k], t_s, d_k,
-                                                 m.sdf_band, coarse=stage == "color")
+                                                 m.sdf_band)
     if stage == "color":
         loss = loss + depth_nll_loss(out["depth_coarse"], out["var_coarse"].clamp_min(v_min),
                                      head.depth, head.std)
@@ -461,21 +460,3 @@ def test_constant_velocity_scales_the_motion_across_dropped_frames():
     assert interval_ratio([0.0, 0.033, 0.099]) == pytest.approx(2.0)
     assert interval_ratio([0.0, 0.0, 0.1]) == 1.0 and interval_ratio([0.1, 0.2]) == 1.0
 
-
-def test_grids_get_gradients_only_in_the_stages_that_train_them(fitted, monkeypatch):
-    """Mid stage: the mid grid; fine stage: mid + fine; colour stage: all four. The coarse
-    level is not even decoded before the colour stage, and the flags are restored after."""
-    field = copy.deepcopy(fitted["field"])
-    mapper = Mapper(field, fitted["cfg"], 0)
-    seen = []
-    step = torch.optim.Adam.step
-
-    def spy(opt, *args, **kwargs):
-        seen.append(tuple(lvl for lvl, g in field.grids.items() if g.feat.grad is not None))
-        return step(opt, *args, **kwargs)
-
-    monkeypatch.setattr(torch.optim.Adam, "step", spy)
-    mapper.optimize([fitted["kf"]], 10)  # 4 mid, 2 fine, 4 colour iterations
-    assert seen == [("mid",)] * 4 + [("mid", "fine")] * 2 + [("coarse", "mid", "fine",
-                                                                "color")] * 4
-    assert all(g.feat.requires_grad for g in field.grids.values())
