@@ -63,8 +63,8 @@ class FieldConfig:
     max_extent: float = 100.0
     # points decoded per block by queries without gradients (renders, meshes)
     query_chunk: int = 16384
-    # "auto": the decoders' hidden layers run in a fused C kernel where it compiles
-    # (neslam.field.fused; float32 on the CPU); "torch": PyTorch ops only
+    # "auto": the decoders' hidden layers and the grid lookups run in fused C kernels where
+    # they compile (neslam.field.fused; float32 on the CPU); "torch": PyTorch ops only
     kernel: str = "auto"
     seed: int = 0
 

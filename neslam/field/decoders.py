@@ -18,7 +18,6 @@ from torch import nn
 from neslam.field import fused
 from neslam.field.config import FieldConfig
 from neslam.field.encoding import GaussianFourierFeatures
-from neslam.field.grids import second_order
 
 
 class SkipMLP(nn.Module):
@@ -41,7 +40,7 @@ class SkipMLP(nn.Module):
 
     def forward(self, inp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(N, in_dim)`` -> head output ``(N, out_dim)`` and last hidden ``(N, hidden)``."""
-        lib = self._fused(inp)
+        lib = fused.kernels_for(self.kernel, inp, hidden=self.layers[0].weight.shape[0])
         if lib is not None:
             return self._forward_fused(lib, inp)
         first = self.layers[0]
@@ -62,11 +61,6 @@ class SkipMLP(nn.Module):
             else:
                 h = torch.relu(layer(h))
         return self.head(h), h
-
-    def _fused(self, inp: torch.Tensor):
-        if self.kernel == "torch" or not fused.usable(inp) or second_order():
-            return None
-        return fused.library(self.layers[0].weight.shape[0])
 
     def _forward_fused(self, lib, inp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         first = self.layers[0]

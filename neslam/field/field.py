@@ -170,25 +170,18 @@ class NeuralField(nn.Module):
             p.requires_grad_(color_decoder)
 
     @contextlib.contextmanager
-    def keep_trainable(self):
-        """Restore every parameter's requires_grad flag after the block, which may change
-        them (e.g. :meth:`set_trainable` per mapping stage)."""
+    def frozen(self):
+        """Inside the block no parameter requires grad, so a backward pass to the query
+        points (tracking's pose) computes no map gradient; the flags are restored after."""
         params = list(self.parameters())
         before = [p.requires_grad for p in params]
+        for p in params:
+            p.requires_grad_(False)
         try:
             yield self
         finally:
             for p, flag in zip(params, before):
                 p.requires_grad_(flag)
-
-    @contextlib.contextmanager
-    def frozen(self):
-        """Inside the block no parameter requires grad, so a backward pass to the query
-        points (tracking's pose) computes no map gradient; the flags are restored after."""
-        with self.keep_trainable():
-            for p in self.parameters():
-                p.requires_grad_(False)
-            yield self
 
     def color_decoder_parameters(self) -> list[nn.Parameter]:
         return list(self.color_decoder.parameters())
@@ -299,9 +292,7 @@ class NeuralField(nn.Module):
         else:
             r, z2 = d["fine"](x, f_m, g["fine"](x))
             s = s_m + r
-        levels = {"_coarse": s_c, "_mid": s_m, "": s}
-        if s_c is None:
-            del levels["_coarse"]
+        levels = ({} if s_c is None else {"_coarse": s_c}) | {"_mid": s_m, "": s}
         if self.cfg.sdf:
             empty = torch.full_like(s, self.cfg.truncation)
             out = {f"sdf{k}": torch.where(inside, v, empty) for k, v in levels.items()}

@@ -1,12 +1,13 @@
 """Fused C kernels of the field's hot path (``kernels/field_kernels.c``): the decoders' hidden
-layers and the grids' trilinear lookup, first-order differentiable, with PyTorch as fallback
-and as the reference they are tested against.
+layers, the dense grids' trilinear lookup and the hash encoding, first-order differentiable,
+with PyTorch as fallback and as the reference they are tested against.
 
 The C source ships with the package and is compiled on first use with the system's C
-compiler (``$CC``, else ``cc``) into ``$NESLAM_CACHE`` (default ``~/.cache/neslam``), keyed
-by the source, the flags and the hidden width; it is called through ctypes, which releases
-the GIL, so the tracking and mapping threads run it side by side. Where no compiler works,
-:func:`library` returns None once with a warning and the decoders keep the PyTorch path.
+compiler (``$CC``, else ``cc`` / ``gcc``) into ``$NESLAM_CACHE`` (default
+``~/.cache/neslam``), keyed by the source, the flags, the compiler, the CPU and the hidden
+width; it is called through ctypes, which releases the GIL, so the tracking and mapping
+threads run it side by side. Where no compiler works, :func:`library` returns None once with
+a warning and the field keeps the PyTorch path.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ import threading
 from pathlib import Path
 
 import torch
+
+import neslam.field.grids as grids  # the module, not a name: grids imports this one too
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +112,15 @@ def library(hidden: int = 32):
 def usable(x: torch.Tensor) -> bool:
     """The fused path takes float32 tensors in CPU memory."""
     return x.device.type == "cpu" and x.dtype == torch.float32
+
+
+def kernels_for(kernel: str, *tensors: torch.Tensor, hidden: int = 32):
+    """The library to run an op on ``tensors`` with, or None for PyTorch ops: ``kernel`` is
+    "torch", a tensor is not float32 on the CPU, a second derivative is asked for
+    (:func:`~neslam.field.grids.twice_differentiable`), or nothing compiled."""
+    if kernel != "auto" or grids.second_order() or not all(usable(t) for t in tensors):
+        return None
+    return library(hidden)
 
 
 def _ptr(t: torch.Tensor | None):

@@ -104,10 +104,9 @@ def trilinear_table(table: torch.Tensor, dims: tuple[int, int, int],
         raise ShapeError(f"table must be ({dx * dy * dz}, C) for dims {dims}, got "
                          f"{tuple(table.shape)}")
     C = table.shape[1]
-    if kernel == "auto" and not second_order() and fused.usable(table) and fused.usable(u):
-        lib = fused.library()
-        if lib is not None:
-            return fused.FusedTrilinear.apply(lib, table, (dx, dy, dz), u)
+    lib = fused.kernels_for(kernel, table, u)
+    if lib is not None:
+        return fused.FusedTrilinear.apply(lib, table, (dx, dy, dz), u)
     hi = u.new_tensor([dx - 1, dy - 1, dz - 1])
     u = torch.minimum(torch.maximum(u, torch.zeros_like(hi)), hi)
     # the cell's first corner; clamped so a point on the last vertex uses the last cell

@@ -17,7 +17,7 @@ from torch import nn
 
 from neslam.errors import ShapeError
 from neslam.field import fused
-from neslam.field.grids import corner_weights, second_order, weighted_row_sum
+from neslam.field.grids import corner_weights, weighted_row_sum
 
 # the spatial hash primes of Teschner et al. 2003 (Instant-NGP's choice), first one 1
 _PRIMES = (1, 2654435761, 805459861)
@@ -73,11 +73,9 @@ class HashGrid(nn.Module):
         """Features ``(N, levels * features)`` at world points ``(N, 3)``."""
         if x.dim() != 2 or x.shape[-1] != 3:
             raise ShapeError(f"hash grid query points must be (N, 3), got {tuple(x.shape)}")
-        if (self.kernel == "auto" and not second_order() and fused.usable(x)
-                and fused.usable(self.feat)):
-            lib = fused.library()
-            if lib is not None:
-                return fused.FusedHash.apply(lib, self.feat, self.inv_voxel, x)
+        lib = fused.kernels_for(self.kernel, x, self.feat)
+        if lib is not None:
+            return fused.FusedHash.apply(lib, self.feat, self.inv_voxel, x)
         n, L = x.shape[0], self.levels
         u = x[:, None, :] * self.inv_voxel.to(x)[None, :, None]  # (N, L, 3) lattice coords
         i0 = u.detach().floor()

@@ -19,6 +19,17 @@
 #endif
 #define P 4
 
+/* store layer l's activations h of points s .. s + np into acts and/or masks (L, n, H) */
+static inline void keep_layer(float *acts, unsigned char *masks, int l, long n, long s, int np,
+                              const float h[P][H]) {
+    for (int p = 0; p < np; p++)
+        for (int j = 0; j < H; j++) {
+            const long r = ((long)l * n + s + p) * H + j;
+            if (acts) acts[r] = h[p][j];
+            if (masks) masks[r] = h[p][j] > 0.f;
+        }
+}
+
 /* pre (n, H or 2H), b (L, H), wt (L-1, H, H) with wt[l-1][i][j] = W_l[j][i], wh (O, H);
  * out (n, O), hl (n, H); for a backward pass either acts (L, n, H), the activations (weight
  * gradients need them), or masks (L, n, H) bytes, which units were active (enough for the
@@ -38,12 +49,7 @@ void chain_forward(const float *pre, long n, int L, int skip, const float *b, co
                 h[p][j] = v > 0.f ? v : 0.f;
             }
         }
-        if (acts)
-            for (int p = 0; p < np; p++)
-                for (int j = 0; j < H; j++) acts[(s + p) * H + j] = h[p][j];
-        if (masks)
-            for (int p = 0; p < np; p++)
-                for (int j = 0; j < H; j++) masks[(s + p) * H + j] = h[p][j] > 0.f;
+        keep_layer(acts, masks, 0, n, s, np, h);
         for (int l = 1; l < L; l++) {
             const float *w = wt + (long)(l - 1) * H * H, *bl = b + (long)l * H;
             for (int p = 0; p < P; p++)
@@ -62,13 +68,7 @@ void chain_forward(const float *pre, long n, int L, int skip, const float *b, co
                 }
             for (int p = 0; p < P; p++)
                 for (int j = 0; j < H; j++) h[p][j] = acc[p][j] > 0.f ? acc[p][j] : 0.f;
-            if (acts)
-                for (int p = 0; p < np; p++)
-                    for (int j = 0; j < H; j++) acts[((long)l * n + s + p) * H + j] = h[p][j];
-            if (masks)
-                for (int p = 0; p < np; p++)
-                    for (int j = 0; j < H; j++)
-                        masks[((long)l * n + s + p) * H + j] = h[p][j] > 0.f;
+            keep_layer(acts, masks, l, n, s, np, h);
         }
         for (int p = 0; p < np; p++) {
             for (int j = 0; j < H; j++) hl[(s + p) * H + j] = h[p][j];
@@ -128,6 +128,26 @@ void chain_backward(const float *acts, const unsigned char *masks, long n, int L
 /* Trilinear lookup in a channel-last grid, as neslam.field.grids.trilinear_table: table
  * (dz * dy * dx, C), vertex coordinates u (n, 3) clamped to the grid (border values outside)
  * -> out (n, C). Corners in x-fastest order; weights from the fractional position. */
+/* corner c's (x-fastest) per-axis factors a (1 - f or f), and d w_c / d f (slopes): the
+ * weight of corner c is a[0] a[1] a[2] */
+static inline void corner_axes(const float f[3], int c, float a[3]) {
+    a[0] = c & 1 ? f[0] : 1.f - f[0];
+    a[1] = c & 2 ? f[1] : 1.f - f[1];
+    a[2] = c & 4 ? f[2] : 1.f - f[2];
+}
+
+static inline float corner_weight(const float f[3], int c) {
+    float a[3];
+    corner_axes(f, c, a);
+    return a[0] * a[1] * a[2];
+}
+
+static inline void corner_slopes(const float a[3], int c, float sl[3]) {
+    sl[0] = (c & 1 ? 1.f : -1.f) * a[1] * a[2];
+    sl[1] = (c & 2 ? 1.f : -1.f) * a[0] * a[2];
+    sl[2] = (c & 4 ? 1.f : -1.f) * a[0] * a[1];
+}
+
 static inline long cell(const float *u, long dx, long dy, long dz, float f[3], float dclamp[3]) {
     const long d[3] = {dx, dy, dz};
     long i[3];
@@ -154,9 +174,7 @@ void tri_forward(const float *table, long C, long dx, long dy, long dz, const fl
     for (long k = 0; k < n; k++) {
         float f[3], dc[3], w[8];
         const long base = cell(u + 3 * k, dx, dy, dz, f, dc);
-        for (int c = 0; c < 8; c++)
-            w[c] = (c & 1 ? f[0] : 1.f - f[0]) * (c & 2 ? f[1] : 1.f - f[1])
-                   * (c & 4 ? f[2] : 1.f - f[2]);
+        for (int c = 0; c < 8; c++) w[c] = corner_weight(f, c);
         float *o = out + k * C;
         for (long j = 0; j < C; j++) o[j] = 0.f;
         for (int c = 0; c < 8; c++) {
@@ -174,9 +192,7 @@ void tri_backward(const float *table, long C, long dx, long dy, long dz, const f
         float f[3], dc[3], w[8];
         const long base = cell(u + 3 * k, dx, dy, dz, f, dc);
         const float *gk = g + k * C;
-        for (int c = 0; c < 8; c++)
-            w[c] = (c & 1 ? f[0] : 1.f - f[0]) * (c & 2 ? f[1] : 1.f - f[1])
-                   * (c & 4 ? f[2] : 1.f - f[2]);
+        for (int c = 0; c < 8; c++) w[c] = corner_weight(f, c);
         if (g_table)
             for (int c = 0; c < 8; c++) {
                 float *t = g_table + (base + offs[c]) * C;
@@ -191,11 +207,10 @@ void tri_backward(const float *table, long C, long dx, long dy, long dz, const f
                 for (int l = 0; l < 16; l++) lane[a][l] = 0.f;
             for (int c = 0; c < 8; c++) {
                 const float *t = table + (base + offs[c]) * C;
-                const float ax = c & 1 ? f[0] : 1.f - f[0], ay = c & 2 ? f[1] : 1.f - f[1],
-                            az = c & 4 ? f[2] : 1.f - f[2];
-                const float s0 = (c & 1 ? 1.f : -1.f) * ay * az,
-                            s1 = (c & 2 ? 1.f : -1.f) * ax * az,
-                            s2 = (c & 4 ? 1.f : -1.f) * ax * ay;
+                float a[3], sl[3];
+                corner_axes(f, c, a);
+                corner_slopes(a, c, sl);
+                const float s0 = sl[0], s1 = sl[1], s2 = sl[2];
                 long j = 0;
                 for (; j + 16 <= C; j += 16)
                     for (int l = 0; l < 16; l++) {
@@ -248,8 +263,7 @@ void hash_forward(const float *table, long F, long T, int L, const float *inv, c
             float *o = out + (k * L + l) * F;
             for (long j = 0; j < F; j++) o[j] = 0.f;
             for (int c = 0; c < 8; c++) {
-                const float w = (c & 1 ? f[0] : 1.f - f[0]) * (c & 2 ? f[1] : 1.f - f[1])
-                                * (c & 4 ? f[2] : 1.f - f[2]);
+                const float w = corner_weight(f, c);
                 const float *t = table + rows[c] * F;
                 for (long j = 0; j < F; j++) o[j] += w * t[j];
             }
@@ -268,20 +282,22 @@ void hash_backward(const float *table, long F, long T, int L, const float *inv, 
             const float *gk = g + (k * L + l) * F;
             float gf[3] = {0.f, 0.f, 0.f};
             for (int c = 0; c < 8; c++) {
-                const float ax = c & 1 ? f[0] : 1.f - f[0], ay = c & 2 ? f[1] : 1.f - f[1],
-                            az = c & 4 ? f[2] : 1.f - f[2];
+                float a[3];
+                corner_axes(f, c, a);
                 if (g_table) {
                     float *t = g_table + rows[c] * F;
-                    const float w = ax * ay * az;
+                    const float w = a[0] * a[1] * a[2];
                     for (long j = 0; j < F; j++) t[j] += w * gk[j];
                 }
                 if (g_x) {
                     const float *t = table + rows[c] * F;
                     float dot = 0.f;
                     for (long j = 0; j < F; j++) dot += gk[j] * t[j];
-                    gf[0] += (c & 1 ? 1.f : -1.f) * ay * az * dot;
-                    gf[1] += (c & 2 ? 1.f : -1.f) * ax * az * dot;
-                    gf[2] += (c & 4 ? 1.f : -1.f) * ax * ay * dot;
+                    /* corner_slopes, inline: stored first, the compiler fuses this product
+                     * differently and the last bit of g_x changes */
+                    gf[0] += (c & 1 ? 1.f : -1.f) * a[1] * a[2] * dot;
+                    gf[1] += (c & 2 ? 1.f : -1.f) * a[0] * a[2] * dot;
+                    gf[2] += (c & 4 ? 1.f : -1.f) * a[0] * a[1] * dot;
                 }
             }
             for (int a = 0; a < 3; a++) gx[a] += gf[a] * inv[l];
