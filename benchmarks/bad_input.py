@@ -38,6 +38,7 @@ FAST = [
     "mapping.sdf_rays=256", "mapping.eikonal_points=64", "output.n_renders=1",
     "output.render_chunk=8192", "mesh.voxel=0.12", "threads=1", "output.eval_views=4",
     "output.mesh_views=1", "output.report=false", "output.checkpoint_every=2",
+    "mapping.final_iters=0.5", "mapping.final_pixels=256",
 ]
 SETS = [x for s in FAST for x in ("--set", s)]
 

@@ -3,8 +3,9 @@
 For each dataset, mode (sequential / parallel) and seed, `neslam run` runs as its own process
 and is timed from outside (start-up, frame loop and finish: what a user waits for). Its
 metrics.json gives the per-stage breakdown (load, prior, detection, odometry guess, tracking,
-mapping, refinement, waiting for the map, finish parts, start-up), the cores the frame loop
-kept busy (its CPU time over its wall time), ATE, map figures and peak RSS. OpenCV RGB-D
+mapping, refinement, waiting for the map, the final mapping pass, finish parts, start-up),
+the cores the frame loop kept busy (its CPU time over its wall time), ATE, map figures and
+peak RSS. OpenCV RGB-D
 odometry runs on the same frames in the same invocation, so the ratio against it is measured
 on the same machine in the same state. Writes ``OUT/results.json``
 and ``OUT/results.md`` (means and spread over seeds).
@@ -87,6 +88,7 @@ def figures(m: dict, odo: float) -> dict:
     n = max(t["frames"], 1)
     whole = t.get("outside_wall_s", t.get("process_s", t.get("run_s", np.nan)))
     stages = {k: v / n for k, v in t.get("stages_s", {}).items()}
+    stages["final mapping"] = t.get("final_mapping_s", 0.0) / n
     stages["finish"] = t.get("finish_s", 0.0) / n
     stages["start-up"] = (whole - t.get("run_s", whole)) / n
     img = m.get("image", {})
@@ -136,7 +138,7 @@ def write_markdown(path: Path, results: dict, meta: dict) -> None:
             lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Per-stage seconds per frame (mean over seeds; parallel mode's mapping runs "
               "beside the tracking thread, so its stages add up to more than the loop):", ""]
-    names = [s for s in (*STAGES, "finish", "start-up")]
+    names = [s for s in (*STAGES, "final mapping", "finish", "start-up")]
     lines += ["| dataset | mode | " + " | ".join(names) + " |", "|" + "---|" * (len(names) + 2)]
     for ds, per in results.items():
         for mode, r in per["modes"].items():

@@ -35,6 +35,7 @@ def main(out: Path) -> None:
         for k, (color, depth, t) in enumerate(frames):
             # the first frame's known pose anchors the map in the ground truth's frame
             pose = slam.track(color, depth, t, pose=ds[0].pose if k == 0 else None)
+        slam.refine_map(10)  # the recording is over: a short pass over every keyframe
         mesh = slam.mesh(voxel=0.08)
         view = slam.render(pose, step=2)
     res = evaluate_trajectory(ds.timestamps(), ds.gt_poses(), ds.timestamps(), slam.poses)

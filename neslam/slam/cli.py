@@ -159,6 +159,7 @@ def _run_live(args: argparse.Namespace) -> int:
         finally:
             source.close()
         if n:
+            slam.refine_map()  # as `neslam run` does after a dataset's last frame
             slam.save(out)
     print(f"neslam run: {n} frames tracked" + (f", saved to {out}" if n else ""))
     return 0

@@ -254,6 +254,17 @@ class MappingConfig:
     min_valid_ratio: float = knob(
         0.02, "frames with a smaller share of valid depth are not mapped (their turn passes on)",
         lo=0, hi=1)
+    final_iters: float = knob(
+        2.5, "colour-stage iterations per keyframe over all keyframes after the last frame, before "
+        "the mesh and the map figures (a fixed cost per frame); 0 = none", lo=0, hi=10_000)
+    final_pixels: int = knob(
+        1024, "rays per such iteration; 0 = n_pixels", lo=0, hi=10_000_000)
+    final_threads: int = knob(
+        2, "threads that each take a share of such a batch (tracking is done by then)",
+        lo=1, hi=256)
+    final_geometry_lr: float = knob(
+        0.1, "the geometry grids' lr in those iterations, as a share of the colour stage's",
+        lo=0, hi=10)
 
 
 @dataclass

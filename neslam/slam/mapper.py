@@ -15,8 +15,10 @@ are fixed.
 
 from __future__ import annotations
 
+import copy
 import time
-from dataclasses import dataclass, field
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
 
 import torch
 
@@ -45,8 +47,12 @@ class RayBatch:
 
     def head(self, n: int) -> RayBatch:
         """The first ``n`` rays (the batch is drawn in random order, so any prefix is uniform)."""
-        return RayBatch(self.origins[:n], self.dirs[:n], self.depth[:n], self.std[:n],
-                        self.color[:n])
+        return self.rows(slice(0, n))
+
+    def rows(self, sl: slice) -> RayBatch:
+        """The rays of ``sl``."""
+        return RayBatch(self.origins[sl], self.dirs[sl], self.depth[sl], self.std[sl],
+                        self.color[sl])
 
 
 def sample_window_rays(window: list[Keyframe], n: int, generator=None,
@@ -138,6 +144,7 @@ def projective_sdf_target(t: torch.Tensor, depth: torch.Tensor, band: float,
 
 
 SDF_KEYS = ("sdf_coarse", "sdf_mid", "sdf")
+GEOMETRY_GRIDS = ("coarse", "mid", "fine")
 
 
 def sdf_l1_sum(q: dict, t: torch.Tensor, depth: torch.Tensor, band: float,
@@ -331,7 +338,8 @@ class Mapper:
                                   t_cfg.min_valid_pixels)
         return loss, {k: float(v.detach()) for k, v in parts.items()}, l_pose
 
-    def optimize(self, window: list[Keyframe], iters: int, on_iter=None) -> dict:
+    def optimize(self, window: list[Keyframe], iters: int, on_iter=None,
+                 final: bool = False) -> dict:
         """Run ``iters`` mapping iterations on ``window``; returns the last losses, with
         ``skipped_nonfinite`` (iterations whose loss was NaN / inf, not applied) and
         ``rolled_back`` (True when the map went non-finite anyway and was restored to what
@@ -340,7 +348,74 @@ class Mapper:
         With ``mapping.pose_lr`` > 0 the keyframes' ``pose`` attributes are replaced by their
         refined poses (also in :attr:`refined`, by frame index). ``on_iter(done)``, when
         given, is called between iterations with the number done so far (1 .. iters - 1).
+        ``final``: the refinement after the last frame (``mapping.final_*``): every iteration
+        in the colour stage, ``mapping.final_pixels`` rays each, the geometry grids' lr scaled
+        by ``mapping.final_geometry_lr``, no bundle adjustment.
         """
+        m = self.cfg.mapping
+        if final and m.final_pixels:
+            # the batch sizes are read from the config in _loss: a scaled copy for this call
+            cfg = self.cfg
+            self.cfg = replace(cfg, mapping=replace(
+                m, n_pixels=m.final_pixels, final_pixels=0,
+                sdf_rays=max(m.sdf_rays * m.final_pixels // m.n_pixels, 1),
+                eikonal_points=m.eikonal_points * m.final_pixels // m.n_pixels))
+            try:
+                return self.optimize(window, iters, on_iter, final=True)
+            finally:
+                self.cfg = cfg
+        workers = self._split_workers(m.final_threads) if final and m.final_threads > 1 else None
+        pool = ThreadPoolExecutor(len(workers)) if workers else None
+        try:
+            return self._optimize(window, iters, on_iter, final, workers, pool)
+        finally:
+            if pool is not None:
+                pool.shutdown()
+
+    def _split_workers(self, k: int) -> list[Mapper]:
+        """``k`` shallow copies of this mapper, each with a ``1 / k`` share of the batch sizes
+        and its own generators (seeded from this one's), for :meth:`_split_grads`."""
+        m = self.cfg.mapping
+        cfg = replace(self.cfg, mapping=replace(
+            m, n_pixels=max(m.n_pixels // k, 1), sdf_rays=m.sdf_rays // k,
+            eikonal_points=m.eikonal_points // k, hole_rays=m.hole_rays // k))
+        seeds = torch.randint(2**62, (k, 2), generator=self.gen_cpu).tolist()
+        workers = []
+        for a, b in seeds:
+            w = copy.copy(self)
+            w.cfg = cfg
+            w.gen_cpu = torch.Generator().manual_seed(a)
+            w.gen_dev = torch.Generator(device=self.gen_dev.device).manual_seed(b)
+            workers.append(w)
+        return workers
+
+    def _split_grads(self, workers: list[Mapper], pool, rays: RayBatch, holes, params: list):
+        """The colour-stage loss of ``rays`` split in ``len(workers)`` parts, one per thread
+        (the C kernels and torch ops release the GIL), and its gradients ``params``: means
+        over the parts, summed in a fixed order so a seed gives the same map twice."""
+        k = len(workers)
+        per, per_h = len(rays) // k, (len(holes) // k if holes is not None else 0)
+
+        def work(j):
+            h = holes.rows(slice(j * per_h, (j + 1) * per_h)) if holes is not None else None
+            loss, parts, _ = workers[j]._loss(rays.rows(slice(j * per, (j + 1) * per)),
+                                              "color", False, h)
+            if not torch.isfinite(loss):
+                return loss.detach(), parts, None
+            return loss.detach(), parts, torch.autograd.grad(loss, params, allow_unused=True)
+
+        outs = list(pool.map(work, range(k)))
+        loss = sum(o[0] for o in outs) / k
+        parts = {key: sum(o[1][key] for o in outs) / k for key in outs[0][1]}
+        if any(o[2] is None for o in outs):
+            return loss, parts, None
+        grads = []
+        for gs in zip(*(o[2] for o in outs)):
+            have = [g for g in gs if g is not None]
+            grads.append(sum(have[1:], have[0]) / k if have else None)
+        return loss, parts, grads
+
+    def _optimize(self, window, iters, on_iter, final, workers, pool) -> dict:
         m = self.cfg.mapping
         opt, lrs = self._optimizer()
         t0 = time.perf_counter()
@@ -349,7 +424,7 @@ class Mapper:
         # the map before this call: a call that leaves a non-finite value in it is undone
         saved = [p.detach().clone() for p in trained]
         skipped = 0
-        ba = self.ba is not None and self.ba.begin(window)
+        ba = self.ba is not None and not final and self.ba.begin(window)
         self.refined = {}
         # every grid gets gradients in every stage, and Adam moves its moments at lr 0: giving
         # a grid gradients only in the stages that train it (fresh moments, sign-sized first
@@ -357,9 +432,11 @@ class Mapper:
         for it in range(iters):
             if on_iter is not None and it > 0:
                 on_iter(it)
-            stage = stage_of(it, iters, m.mid_ratio, m.fine_ratio)
+            stage = "color" if final else stage_of(it, iters, m.mid_ratio, m.fine_ratio)
             for group in opt.param_groups:
                 group["lr"] = lrs[stage].get(group["name"], 0.0)
+                if final and group["name"] in GEOMETRY_GRIDS:
+                    group["lr"] *= m.final_geometry_lr
             # poses move only once the map has its colour stage, as in NICE-SLAM: the mid and
             # fine stages rebuild geometry the poses would otherwise chase
             use_ba = ba and stage == "color"
@@ -367,7 +444,11 @@ class Mapper:
                                       m.current_ratio, self.ba.poses() if use_ba else None)
             holes = (sample_window_holes(window, m.hole_rays, m.hole_std, self.gen_cpu)
                      if stage == "color" and m.hole_rays > 0 else None)
-            loss, parts, l_pose = self._loss(rays, stage, use_ba, holes)
+            if workers:
+                loss, parts, grads = self._split_grads(workers, pool, rays, holes, trained)
+                l_pose = None
+            else:
+                loss, parts, l_pose = self._loss(rays, stage, use_ba, holes)
             opt.zero_grad(set_to_none=True)
             if not torch.isfinite(loss) or (use_ba and not torch.isfinite(l_pose)):
                 # A non-finite batch would poison Adam's moments: skip it.
@@ -379,7 +460,11 @@ class Mapper:
                 # on a map fitted to one view it barely changes with a 2 cm / 0.8 deg error
                 # and Adam walks the pose away instead of back (measured on the tiny room)
                 (g,) = torch.autograd.grad(l_pose, [self.ba.delta], retain_graph=True)
-            loss.backward()
+            if workers:
+                for p, g in zip(trained, grads):
+                    p.grad = g
+            else:
+                loss.backward()
             opt.step()
             if use_ba:
                 self.ba.step(g)
@@ -394,8 +479,9 @@ class Mapper:
             self.stats.rolled_back += 1
         if ba:
             self.refined = {} if diverged else self.ba.finish()
-        self.stats.seconds += time.perf_counter() - t0
-        self.stats.iters += iters
-        self.stats.calls += 1
+        if not final:  # the final pass is timed on its own (timing's final_mapping_s)
+            self.stats.seconds += time.perf_counter() - t0
+            self.stats.iters += iters
+            self.stats.calls += 1
         self.stats.last_losses = parts
         return parts

@@ -525,7 +525,8 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         metrics["tracking"]["odometry_s"] = slam.odometry.seconds
     if getattr(slam, "keypoints", None) is not None:
         metrics["tracking"]["keypoints"] = slam.keypoints.summary()
-    metrics["mapping"].update(window=cfg.mapping.window, prior_online_updates=st.prior_updates)
+    metrics["mapping"].update(window=cfg.mapping.window, prior_online_updates=st.prior_updates,
+                              final_iters=getattr(slam, "_final_mapping_iters", 0))
     ms = getattr(getattr(slam, "mapper", None), "stats", None)
     if ms is not None:
         metrics["mapping"].update(rolled_back_calls=ms.rolled_back,

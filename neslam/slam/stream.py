@@ -3,6 +3,7 @@
     slam = neslam.SLAM("tum", intrinsics)           # a preset name, a YAML path or a config
     for color, depth, t in camera:
         pose = slam.track(color, depth, t)          # (4, 4) camera-to-world
+    slam.refine_map()                               # the last pass over all keyframes
     mesh = slam.mesh()
     view = slam.render(pose)                        # colour, depth, uncertainty
     slam.save("runs/live")                          # trajectory, mesh, config, checkpoint
@@ -155,6 +156,16 @@ class SLAM:
         e._apply_refined()
         if e.field is None:
             raise DataError("no frame has been tracked yet: nothing is mapped")
+
+    def refine_map(self, iters: int | None = None) -> None:
+        """The pass over every keyframe that ``neslam run`` makes after its last frame
+        (``mapping.final_*``; ``iters``, the number of iterations, overrides
+        ``mapping.final_iters`` per keyframe): call it when the
+        recording ends, before :meth:`mesh`, :meth:`render` or :meth:`save`."""
+        if iters is not None and int(iters) < 0:
+            raise ConfigError("iters", f"must be >= 0, got {iters}")
+        self._settled()
+        self.engine._final_mapping(iters)
 
     def mesh(self, voxel: float | None = None):
         """The map's mesh (a ``trimesh.Trimesh``, world frame, vertex colours)."""

@@ -299,6 +299,25 @@ class NeSLAM:
             self.state.refined.update(refined)
             self.state.mapped += 1
 
+    def _final_mapping(self, iters: int | None = None) -> None:
+        """``iters`` (default ``mapping.final_iters`` per keyframe) colour-stage iterations over
+        every keyframe: the window only ever held the recent part of the run, and what it trained
+        later wrote over the shared decoder and hashed colour of the parts the camera had left."""
+        kfs = self.state.keyframes
+        iters = (round(self.cfg.mapping.final_iters * len(kfs)) if iters is None
+                 else int(iters))
+        if iters <= 0 or self.field is None or not kfs:
+            return
+        t = time.perf_counter()
+        parts = self.mapper.optimize(list(kfs), iters, final=True)
+        dt = time.perf_counter() - t
+        # after the frame loop, so not in wall_s: timings report it on its own
+        self._final_mapping_s = getattr(self, "_final_mapping_s", 0.0) + dt
+        self._final_mapping_iters = getattr(self, "_final_mapping_iters", 0) + iters
+        log.info(f"final mapping: {iters} iterations over {len(kfs)} keyframes in {dt:.1f} s")
+        if parts.get("rolled_back"):
+            self._note("the final mapping went non-finite and was rolled back")
+
     def _publish(self, key: tuple[int, int], field_copy, refined: dict | None) -> None:
         """Parallel mode: the map after ``key = (mapping frame, iterations done)``; a job's
         last key carries its refined poses (``refined`` not None) and counts it as mapped."""
@@ -409,6 +428,7 @@ class NeSLAM:
         wall = time.perf_counter() - t_start
         self._write_trajectory()
         try:
+            self._final_mapping()
             self._checkpoint()  # the finished map: for `neslam render` / `neslam mesh`
             summary = self._finish(dataset, gt, wall)
             if self.viewer is not None and (self.out.root / "mesh.ply").is_file():
@@ -897,6 +917,7 @@ class NeSLAM:
             "mapping_ms_per_iter": self.mapper.stats.ms_per_iter if st.poses else math.nan,
             "mapping_s_per_frame": self.mapper.stats.seconds / n if st.poses else math.nan,
             "mapping_calls": self.mapper.stats.calls if st.poses else 0,
+            "final_mapping_s": getattr(self, "_final_mapping_s", 0.0),
             "peak_rss_mb": peak_mb,
             "threads": torch.get_num_threads(),
             "mode": self.cfg.mode,

@@ -56,6 +56,13 @@ def test_stream_mesh_render_save_and_bad_frames(tiny_room, fast_cfg, tmp_path):
     mesh = slam.mesh(voxel=0.1)
     assert len(mesh.faces) > 50
     slam.close()
+    with pytest.raises(ConfigError, match="iters"):
+        slam.refine_map(-1)
+    poses, color = slam.poses.copy(), slam.engine.field.grids["color"].feat.detach().clone()
+    slam.refine_map(3)  # the final pass: the map moves, the trajectory stays
+    np.testing.assert_array_equal(slam.poses, poses)
+    assert not np.array_equal(slam.engine.field.grids["color"].feat.detach().numpy(),
+                              color.numpy())
     root = slam.save(tmp_path / "live")
     assert {"config.yaml", "trajectory.txt", "mesh.ply", "checkpoint.pt"} <= \
         {p.name for p in root.iterdir()}

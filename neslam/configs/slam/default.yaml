@@ -117,6 +117,10 @@ mapping:
   min_render_std: 0.05
   bounds_margin: 0.5
   min_valid_ratio: 0.02
+  final_iters: 2.5  # per keyframe, after the last frame, over all of them (colour stage)
+  final_pixels: 1024
+  final_threads: 2
+  final_geometry_lr: 0.1
 mesh:
   voxel: 0.03
   cull: true
