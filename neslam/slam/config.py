@@ -259,6 +259,9 @@ class MappingConfig:
         "the mesh and the map figures (a fixed cost per frame); 0 = none", lo=0, hi=10_000)
     final_pixels: int = knob(
         1024, "rays per such iteration; 0 = n_pixels", lo=0, hi=10_000_000)
+    final_hole_rays: int = knob(
+        256, "rays per such iteration from pixels without depth (as mapping.hole_rays, with the "
+        "hole_* settings); 0 = none", lo=0, hi=10_000_000)
     final_threads: int = knob(
         2, "threads that each take a share of such a batch (tracking is done by then)",
         lo=1, hi=256)

@@ -349,26 +349,24 @@ class Mapper:
         refined poses (also in :attr:`refined`, by frame index). ``on_iter(done)``, when
         given, is called between iterations with the number done so far (1 .. iters - 1).
         ``final``: the refinement after the last frame (``mapping.final_*``): every iteration
-        in the colour stage, ``mapping.final_pixels`` rays each, the geometry grids' lr scaled
-        by ``mapping.final_geometry_lr``, no bundle adjustment.
+        in the colour stage, ``mapping.final_pixels`` rays and ``mapping.final_hole_rays`` rays
+        without depth each, the geometry grids' lr scaled by ``mapping.final_geometry_lr``, no
+        bundle adjustment.
         """
-        m = self.cfg.mapping
-        if final and m.final_pixels:
-            # the batch sizes are read from the config in _loss: a scaled copy for this call
-            cfg = self.cfg
-            self.cfg = replace(cfg, mapping=replace(
-                m, n_pixels=m.final_pixels, final_pixels=0,
-                sdf_rays=max(m.sdf_rays * m.final_pixels // m.n_pixels, 1),
-                eikonal_points=m.eikonal_points * m.final_pixels // m.n_pixels))
-            try:
-                return self.optimize(window, iters, on_iter, final=True)
-            finally:
-                self.cfg = cfg
-        workers = self._split_workers(m.final_threads) if final and m.final_threads > 1 else None
+        if not final:
+            return self._optimize(window, iters, on_iter, False, None, None)
+        m, cfg = self.cfg.mapping, self.cfg
+        n = m.final_pixels or m.n_pixels
+        # the batch sizes are read from the config in _loss: a scaled copy for this call
+        self.cfg = replace(cfg, mapping=replace(
+            m, n_pixels=n, sdf_rays=max(m.sdf_rays * n // m.n_pixels, 1),
+            eikonal_points=m.eikonal_points * n // m.n_pixels, hole_rays=m.final_hole_rays))
+        workers = self._split_workers(m.final_threads) if m.final_threads > 1 else None
         pool = ThreadPoolExecutor(len(workers)) if workers else None
         try:
-            return self._optimize(window, iters, on_iter, final, workers, pool)
+            return self._optimize(window, iters, on_iter, True, workers, pool)
         finally:
+            self.cfg = cfg
             if pool is not None:
                 pool.shutdown()
 

@@ -136,3 +136,25 @@ def test_final_pass_gives_the_same_map_twice(two_keyframes, fast_cfg):
         Mapper(f, fast_cfg("mapping.final_threads=2"), 7).optimize(kfs, 3, final=True)
         maps.append(torch.cat([p.detach().reshape(-1) for p in f.parameters()]))
     assert torch.equal(maps[0], maps[1])
+
+
+@pytest.mark.parametrize("hole_rays", [0, 64])
+def test_final_pass_draws_its_own_hole_rays(two_keyframes, fast_cfg, monkeypatch, hole_rays):
+    from neslam.slam.keyframes import Keyframe
+
+    _, field, kfs = two_keyframes
+    kf = kfs[1]
+    depth = kf.depth.clone()
+    depth[:, :20] = 0  # a band without depth, as a TUM frame's black screens
+    holed = Keyframe(kf.index, kf.timestamp, kf.color, depth, kf.std * (depth > 0), kf.pose,
+                     kf.intrinsics)
+    sizes = []
+    real = Mapper._hole_loss
+    monkeypatch.setattr(Mapper, "_hole_loss",
+                        lambda self, holes: sizes.append(len(holes)) or real(self, holes))
+    cfg = fast_cfg(f"mapping.final_hole_rays={hole_rays}", "mapping.hole_rays=0")
+    mapper = Mapper(copy.deepcopy(field), cfg, 0)
+    mapper.optimize([kfs[0], holed], 3)  # window calls keep mapping.hole_rays (0)
+    assert sizes == []
+    mapper.optimize([kfs[0], holed], 3, final=True)
+    assert sizes == ([hole_rays // 2] * 6 if hole_rays else [])  # halves, one per thread

@@ -119,6 +119,7 @@ mapping:
   min_valid_ratio: 0.02
   final_iters: 2.5  # per keyframe, after the last frame, over all of them (colour stage)
   final_pixels: 1024
+  final_hole_rays: 256
   final_threads: 2
   final_geometry_lr: 0.1
 mesh:
