@@ -5,10 +5,9 @@ and is timed from outside (start-up, frame loop and finish: what a user waits fo
 metrics.json gives the per-stage breakdown (load, prior, detection, odometry guess, tracking,
 mapping, refinement, waiting for the map, the final mapping pass, finish parts, start-up),
 the cores the frame loop kept busy (its CPU time over its wall time), ATE, map figures and
-peak RSS. OpenCV RGB-D
-odometry runs on the same frames in the same invocation, so the ratio against it is measured
-on the same machine in the same state. Writes ``OUT/results.json``
-and ``OUT/results.md`` (means and spread over seeds).
+peak RSS. OpenCV RGB-D odometry runs on the same frames in the same invocation, so the ratio
+against it is measured on the same machine in the same state. Writes ``OUT/results.json`` and
+``OUT/results.md`` (means and spread over seeds).
 
     .venv/bin/python benchmarks/speed.py --synth 100 --data ../shared/data/tum_fr1_rpy_200 \\
         --modes sequential parallel --seeds 0 1 2 --out runs/speed

@@ -159,9 +159,9 @@ class SLAM:
 
     def refine_map(self, iters: int | None = None) -> None:
         """The pass over every keyframe that ``neslam run`` makes after its last frame
-        (``mapping.final_*``; ``iters``, the number of iterations, overrides
-        ``mapping.final_iters`` per keyframe): call it when the
-        recording ends, before :meth:`mesh`, :meth:`render` or :meth:`save`."""
+        (``mapping.final_*``; ``iters``, a number of iterations, overrides the
+        ``mapping.final_iters`` per keyframe): call it when the recording ends, before
+        :meth:`mesh`, :meth:`render` or :meth:`save`."""
         if iters is not None and int(iters) < 0:
             raise ConfigError("iters", f"must be >= 0, got {iters}")
         self._settled()
