@@ -28,18 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
+from neslam.slam.config import SMOKE_OVERRIDES
+
 REPO = Path(__file__).resolve().parents[1]
 
 # small and quick: the point is the handling, not the map
-FAST = [
-    "render.n_strat=8", "render.n_surface=8", "tracking.n_strat=4", "tracking.n_surface=8",
-    "tracking.n_pixels=128", "tracking.iters=3", "mapping.n_pixels=256", "mapping.iters=3",
-    "mapping.first_iters=10", "mapping.every=2", "mapping.keyframe_every=2",
-    "mapping.sdf_rays=256", "mapping.eikonal_points=64", "output.n_renders=1",
-    "output.render_chunk=8192", "mesh.voxel=0.12", "threads=1", "output.eval_views=4",
-    "output.mesh_views=1", "output.report=false", "output.checkpoint_every=2",
-    "mapping.final_iters=0.5", "mapping.final_pixels=256",
-]
+FAST = [*SMOKE_OVERRIDES, "output.checkpoint_every=2"]
 SETS = [x for s in FAST for x in ("--set", s)]
 
 

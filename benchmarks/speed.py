@@ -49,8 +49,8 @@ def odometry_s_per_frame(data: Path, resolution: str, max_frames: int | None,
     """Seconds per frame of OpenCV RGB-D odometry (frame loading excluded): the fastest of
     ``repeats`` passes, as its first pass runs up to 1.7x slower (measured)."""
     from neslam.baselines.common import run_tracker
-    from neslam.baselines.dense_odometry import DenseOdometry
     from neslam.data import open_dataset
+    from neslam.odometry import DenseOdometry
     from neslam.slam.cli import parse_resolution
 
     ds = open_dataset(data, resolution=parse_resolution(resolution), max_frames=max_frames)

@@ -47,8 +47,9 @@ sys.path.insert(0, str(REPO))
 from neslam.data import open_dataset  # noqa: E402
 from neslam.geometry import pose_distance  # noqa: E402
 from neslam.slam.config import load_config  # noqa: E402
+from neslam.slam.motion import constant_velocity  # noqa: E402
 from neslam.slam.system import NeSLAM, dataset_kind  # noqa: E402
-from neslam.slam.tracker import Tracker, TrackTarget, constant_velocity  # noqa: E402
+from neslam.slam.tracker import Tracker, TrackTarget  # noqa: E402
 
 DEFAULT_VARIANTS = ["random=tracking.selector=random", "keypoints=tracking.selector=keypoints"]
 

@@ -32,6 +32,7 @@ class ConfigError(NeslamError, ValueError):
     def __init__(self, field: str, message: str):
         super().__init__(f"config field '{field}': {message}")
         self.field = field
+        self.message = message
 
 
 class ShapeError(NeslamError, ValueError):

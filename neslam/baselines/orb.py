@@ -16,16 +16,11 @@ import cv2
 import numpy as np
 import torch
 
-from neslam.baselines.common import (
-    MotionModel,
-    frame_usable,
-    gray_u8,
-    ratio_matches,
-    relative_motion,
-)
+from neslam.baselines.common import ratio_matches
 from neslam.data.frame import RGBDFrame
 from neslam.errors import ConfigError
 from neslam.geometry import pose_inverse, so3_exp, so3_log, transform_points, unproject
+from neslam.odometry.motion import MotionModel, frame_usable, gray_u8, relative_motion
 
 
 @dataclass

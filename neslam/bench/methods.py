@@ -60,7 +60,7 @@ def run_orb(dataset, spec, ctx: Context) -> MethodOutput:
 
 
 def run_odometry(dataset, spec, ctx: Context) -> MethodOutput:
-    from neslam.baselines.dense_odometry import DenseOdometry, DenseOdometryConfig
+    from neslam.odometry import DenseOdometry, DenseOdometryConfig
 
     cfg = build_config(DenseOdometryConfig, spec.options, f"{spec.name}.options")
     res = run_tracker(DenseOdometry(cfg), dataset, spec.name, ctx.progress)

@@ -259,10 +259,10 @@ def run_suite(cfg: BenchConfig, out_dir: str | Path, progress: bool = True,
 def check_methods(cfg: BenchConfig) -> None:
     """Build every baseline's config once so a bad option fails before the first run."""
     from neslam.baselines.colmap import ColmapConfig
-    from neslam.baselines.dense_odometry import DenseOdometryConfig
     from neslam.baselines.orb import ORBConfig
     from neslam.baselines.tsdf import TSDFConfig
     from neslam.bench.methods import build_config
+    from neslam.odometry import DenseOdometryConfig
 
     classes = {"orb": ORBConfig, "odometry": DenseOdometryConfig, "colmap": ColmapConfig,
                "tsdf": TSDFConfig}

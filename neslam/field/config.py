@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
 from neslam.errors import ConfigError
+from neslam.knobs import check_knobs, knob
 
 STAGES = ("coarse", "mid", "fine", "color")
 
@@ -16,98 +16,98 @@ class FieldConfig:
 
     Voxel sizes are in metres. ``sdf=False`` selects the occupancy variant (the paper's
     "w/o SDF" ablation). ``truncation`` bounds every decoded SDF to ``[-t, t]`` (metres), which
-    is also the value reported for points outside the grids (empty space).
-
-    ``beta_init`` is small on purpose: VolSDF density leaks into free space within a few beta
-    of a surface, so rays grazing an object stop early. On the analytic room of
-    ``examples/render_field.py`` the mean depth error is 8.5 / 4.8 / 2.8 / 2.0 cm for
-    beta = 0.02 / 0.01 / 0.005 / 0.0025 m (median 1.3 / 0.7 / 0.4 / 0.3 cm).
+    is also the value reported for points outside the grids (empty space). ``beta_init`` is
+    small on purpose: VolSDF density leaks into free space within a few beta of a surface, so
+    rays grazing an object stop early (measured in docs/measurements.md, "field.beta_init").
+    In a SLAM config this is the typed ``field`` section (``--set field.channels=16``).
     """
 
-    voxel_coarse: float = 2.0
-    voxel_mid: float = 0.32
-    voxel_fine: float = 0.16
-    voxel_color: float = 0.16
-    channels: int = 32
-    color_channels: int = 0  # channels of the colour grid; 0 = `channels`
-    # "hash": a multi-resolution hash encoding (neslam.field.hashgrid) of hash_levels levels
-    # from hash_coarsest to hash_finest metres, 2^hash_log2_table rows of hash_features
-    # channels each; "grid": a dense grid of voxel_color (NICE-SLAM's)
-    color_encoding: str = "hash"
-    hash_levels: int = 4
-    hash_features: int = 4
-    hash_log2_table: int = 16
-    hash_coarsest: float = 0.16
-    hash_finest: float = 0.02
-    hidden: int = 32
-    n_layers: int = 5
-    skip: int = 2
-    color_layers: int = 5
-    fourier_features: int = 16
-    fourier_scale: float = 1.0
-    color_fourier_scale: float = 4.0
-    fourier_seed: int = 0
-    sdf: bool = True
-    beta_init: float = 0.005
-    beta_min: float = 1e-3
-    truncation: float = 0.3
-    occupancy_empty_logit: float = -20.0
-    grid_init_std: float = 0.01
-    # start unobserved space as free space (NeuralField.init_free_space) instead of the faint
-    # fog zero features decode to. Off: measured worse, mapping-only 40 frames at 320x240,
-    # Depth L1 16.3 -> 20.6 cm on tum_fr1_rpy_200 and 2.3 -> 3.4 cm on the synthetic room
-    free_space_init: bool = False
-    margin: float = 0.5
-    # the scene bounds grow in steps of this (metres): every finer grid covers just them
-    bounds_step: float = 0.5
-    max_extent: float = 100.0
-    # points decoded per block by queries without gradients (renders, meshes)
-    query_chunk: int = 16384
-    # "auto": the decoders' hidden layers and the grid lookups run in fused C kernels where
-    # they compile (neslam.field.fused; float32 on the CPU); "torch": PyTorch ops only
-    kernel: str = "auto"
-    seed: int = 0
+    voxel_coarse: float = knob(2.0, "coarse grid voxel", unit="m", lo=0, hi=100, lo_open=True)
+    voxel_mid: float = knob(0.32, "mid grid voxel", unit="m", lo=0, hi=100, lo_open=True)
+    voxel_fine: float = knob(0.16, "fine grid voxel", unit="m", lo=0, hi=100, lo_open=True)
+    voxel_color: float = knob(
+        0.16, "colour grid voxel (color_encoding grid)", unit="m", lo=0, hi=100, lo_open=True)
+    channels: int = knob(32, "feature channels of the geometry grids", lo=1, hi=1024)
+    color_channels: int = knob(
+        0, "channels of the dense colour grid; 0 = channels", lo=0, hi=1024)
+    color_encoding: str = knob(
+        "hash", "colour features: a multi-resolution hash encoding (neslam.field.hashgrid) or "
+        "a dense grid of voxel_color (NICE-SLAM's)", choices=("grid", "hash"))
+    hash_levels: int = knob(4, "levels of the colour hash encoding", lo=1, hi=64)
+    hash_features: int = knob(4, "channels per level of the colour hash", lo=1, hi=64)
+    hash_log2_table: int = knob(16, "log2 of the rows per level of the colour hash", lo=4, hi=26)
+    hash_coarsest: float = knob(
+        0.16, "voxel of the colour hash's coarsest level", unit="m", lo=0, hi=100, lo_open=True)
+    hash_finest: float = knob(
+        0.02, "voxel of the colour hash's finest level", unit="m", lo=0, hi="hash_coarsest",
+        lo_open=True)
+    detail_levels: int = knob(
+        4, "levels of the geometry detail hash, whose features sum to a residual of the fine "
+        "SDF (no decoder); 0 = none", lo=0, hi=64)
+    detail_features: int = knob(1, "channels per level of the detail hash", lo=1, hi=64)
+    detail_log2_table: int = knob(
+        18, "log2 of the rows per level of the detail hash", lo=4, hi=26)
+    detail_coarsest: float = knob(
+        0.08, "voxel of the detail hash's coarsest level", unit="m", lo=0, hi=100, lo_open=True)
+    detail_finest: float = knob(
+        0.02, "voxel of the detail hash's finest level", unit="m", lo=0, hi="detail_coarsest",
+        lo_open=True)
+    hidden: int = knob(32, "hidden width of every decoder", lo=1, hi=1024)
+    n_layers: int = knob(5, "hidden layers of the geometry decoders", lo=1, hi=64)
+    skip: int = knob(2, "layer that sees the input again; -1 = none", lo=-1, hi=63)
+    color_layers: int = knob(5, "hidden layers of the colour decoder", lo=1, hi=64)
+    fourier_features: int = knob(
+        16, "Gaussian Fourier features of the point fed to each decoder", lo=1, hi=1024)
+    fourier_scale: float = knob(
+        1.0, "scale of the geometry decoders' Fourier features", unit="1/m", lo=0, hi=1e4)
+    color_fourier_scale: float = knob(
+        4.0, "scale of the colour decoder's Fourier features", unit="1/m", lo=0, hi=1e4)
+    fourier_seed: int = knob(0, "seed of the Fourier feature matrices", lo=0, hi=2**63 - 1)
+    sdf: bool = knob(True, "decoders output SDF (NeSLAM); false = occupancy (the w/o SDF "
+                           "ablation)")
+    beta_init: float = knob(
+        0.005, "VolSDF's beta at the start", unit="m", lo=0, hi=10, lo_open=True)
+    beta_min: float = knob(
+        1e-3, "floor on beta (density |beta| + beta_min)", unit="m", lo=0, hi=10, lo_open=True)
+    truncation: float = knob(
+        0.3, "decoded SDFs are squashed to [-t, t]; the SDF of empty space outside the grids",
+        unit="m", lo=0, hi=100, lo_open=True)
+    occupancy_empty_logit: float = knob(
+        -20.0, "occupancy logit of empty space (sdf false)", lo=-1e4, hi=0)
+    grid_init_std: float = knob(0.01, "std of the grids' random initial features", lo=0, hi=10)
+    free_space_init: bool = knob(
+        False, "start unobserved space as free space (NeuralField.init_free_space) instead of "
+        "the faint fog zero features decode to (off: measured worse, docs/measurements.md)")
+    margin: float = knob(
+        0.5, "margin of NeuralField.from_points around its points (a SLAM run uses "
+        "mapping.bounds_margin)", unit="m", lo=0, hi=100)
+    bounds_step: float = knob(
+        0.5, "the scene bounds grow in steps of this: every finer grid covers just them",
+        unit="m", lo=0, hi=100, lo_open=True)
+    max_extent: float = knob(
+        100.0, "largest scene extent per axis accepted (a diverged pose fails here)", unit="m",
+        lo=0, hi=1e6, lo_open=True)
+    query_chunk: int = knob(
+        16384, "points decoded per block by queries without gradients (renders, meshes)",
+        lo=1, hi=10**9)
+    kernel: str = knob(
+        "auto", "auto: decoder layers and grid lookups in fused C kernels where they compile "
+        "(float32 CPU); torch: PyTorch ops only", choices=("auto", "torch"))
+    seed: int = knob(
+        0, "seed of the grids' random initial features (a SLAM run sets it to its own seed)",
+        lo=0, hi=2**63 - 1)
 
     def __post_init__(self) -> None:
         self.validate()
 
-    def validate(self) -> None:
-        for name in ("voxel_coarse", "voxel_mid", "voxel_fine", "voxel_color", "beta_init",
-                     "beta_min", "truncation", "max_extent", "bounds_step"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(name, f"must be a finite number > 0, got {v!r}")
-        for name in ("channels", "hidden", "n_layers", "color_layers", "fourier_features"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
-                raise ConfigError(name, f"must be an integer >= 1, got {v!r}")
-        if not (isinstance(self.skip, int) and -1 <= self.skip < self.n_layers):
-            raise ConfigError("skip", f"must be -1 (none) or in [0, n_layers), got {self.skip!r}")
-        if self.color_encoding not in ("grid", "hash"):
-            raise ConfigError("color_encoding", f"must be 'grid' or 'hash', got "
-                                                f"{self.color_encoding!r}")
-        for name in ("hash_levels", "hash_features"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and 1 <= v <= 64):
-                raise ConfigError(name, f"must be an integer in [1, 64], got {v!r}")
-        if not (isinstance(self.hash_log2_table, int) and 4 <= self.hash_log2_table <= 26):
-            raise ConfigError("hash_log2_table", f"must be an integer in [4, 26], got "
-                                                 f"{self.hash_log2_table!r}")
-        if not (0 < self.hash_finest <= self.hash_coarsest < math.inf):
-            raise ConfigError("hash_finest", f"must satisfy 0 < hash_finest <= hash_coarsest, "
-                                             f"got {self.hash_finest}, {self.hash_coarsest}")
-        if not (isinstance(self.color_channels, int) and self.color_channels >= 0):
-            raise ConfigError("color_channels", f"must be an integer >= 0, got "
-                                                f"{self.color_channels!r}")
-        if not (isinstance(self.query_chunk, int) and self.query_chunk >= 1):
-            raise ConfigError("query_chunk", f"must be an integer >= 1, got "
-                                             f"{self.query_chunk!r}")
-        if self.kernel not in ("auto", "torch"):
-            raise ConfigError("kernel", f"must be 'auto' or 'torch', got {self.kernel!r}")
-        if self.margin < 0 or self.grid_init_std < 0:
-            raise ConfigError("margin", "margin and grid_init_std must be >= 0")
+    def validate(self, prefix: str = "") -> None:
+        """Every knob against its type and range, then the rules that tie knobs together."""
+        check_knobs(self, prefix)
+        if self.skip >= self.n_layers:
+            raise ConfigError(prefix + "skip", f"must be -1 (none) or in [0, n_layers), got "
+                                               f"{self.skip!r}")
         if self.beta_min >= self.beta_init:
-            raise ConfigError("beta_min", f"must be < beta_init={self.beta_init}")
+            raise ConfigError(prefix + "beta_min", f"must be < beta_init={self.beta_init}")
 
     def grid_channels(self, level: str) -> int:
         """Feature channels of the grid of ``level``."""

@@ -72,6 +72,12 @@ class NeuralField(nn.Module):
                                            cfg.hash_log2_table, cfg.hash_coarsest,
                                            cfg.hash_finest, generator=self._gen,
                                            kernel=cfg.kernel)
+        if cfg.detail_levels > 0:
+            # zero-initialised: the residual starts at 0 and only grows where a loss asks
+            self.grids["detail"] = HashGrid(cfg.detail_levels, cfg.detail_features,
+                                            cfg.detail_log2_table, cfg.detail_coarsest,
+                                            cfg.detail_finest, init_std=0.0,
+                                            generator=self._gen, kernel=cfg.kernel)
         self.decoders = build_geometry_decoders(cfg)
         self.color_decoder = ColorDecoder(cfg)
         # Unconstrained; the density uses |beta| + beta_min (see effective_beta).
@@ -149,13 +155,13 @@ class NeuralField(nn.Module):
     def grid_parameters(self, stage: str) -> list[nn.Parameter]:
         """Grids optimised in a mapping stage.
 
-        ``coarse``: coarse; ``mid``: mid; ``fine``: mid + fine; ``color``: all four grids.
+        ``coarse``: coarse; ``mid``: mid; ``fine``: mid + fine (+ detail); ``color``: all grids.
         """
-        levels = {"coarse": ("coarse",), "mid": ("mid",), "fine": ("mid", "fine"),
-                  "color": STAGES}
+        levels = {"coarse": ("coarse",), "mid": ("mid",), "fine": ("mid", "fine", "detail"),
+                  "color": (*STAGES, "detail")}
         if stage not in levels:
             raise ConfigError("stage", f"unknown stage {stage!r}, expected one of {list(levels)}")
-        return [self.grids[lvl].feat for lvl in levels[stage]]
+        return [self.grids[lvl].feat for lvl in levels[stage] if lvl in self.grids]
 
     def set_trainable(self, stage: str | None, color_decoder: bool = False) -> None:
         """Let autograd touch only the grids of ``stage`` (None: no grid, e.g. tracking).
@@ -257,8 +263,9 @@ class NeuralField(nn.Module):
               coarse: bool = True) -> dict[str, torch.Tensor]:
         """Decode world points ``(N, 3)``.
 
-        Returns ``sdf_coarse``, ``sdf_mid``, ``sdf`` ``(N,)`` (``sdf`` = mid + fine residual, or
-        mid when ``stage == "mid"``) and, for ``stage == "color"``, ``color`` ``(N, 3)``.
+        Returns ``sdf_coarse``, ``sdf_mid``, ``sdf`` ``(N,)`` (``sdf`` = mid + fine residual
+        + the detail hash's, or mid when ``stage == "mid"``) and, for ``stage == "color"``,
+        ``color`` ``(N, 3)``.
         ``coarse=False`` skips the coarse decoder (no ``sdf_coarse`` / ``occupancy_coarse``)
         for callers that never read it; the colour decoder needs it, so ``"color"`` always
         decodes it.
@@ -292,6 +299,8 @@ class NeuralField(nn.Module):
         else:
             r, z2 = d["fine"](x, f_m, g["fine"](x))
             s = s_m + r
+            if "detail" in g:
+                s = s + g["detail"](x).sum(dim=-1)
         levels = ({} if s_c is None else {"_coarse": s_c}) | {"_mid": s_m, "": s}
         if self.cfg.sdf:
             empty = torch.full_like(s, self.cfg.truncation)

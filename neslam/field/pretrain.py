@@ -146,7 +146,8 @@ def save_atomic(obj, path: Path) -> None:
 
 
 def train(args) -> dict:
-    cfg = FieldConfig(sdf=not args.occupancy)
+    # no detail hash: it would take up the residual the decoders are trained to read
+    cfg = FieldConfig(sdf=not args.occupancy, detail_levels=0)
     torch.manual_seed(args.seed)
     decoders = build_geometry_decoders(cfg)
     t0 = time.time()

@@ -19,18 +19,22 @@ from pathlib import Path
 import yaml
 
 from neslam.errors import ConfigError
+from neslam.field.config import FieldConfig
+from neslam.knobs import check_choice, check_range, knob
 
 DATASET_KINDS = ("auto", "tum", "replica", "scannet", "synthetic")
 
-
-def knob(default, help: str, *, unit: str = "", lo=None, hi=None, lo_open: bool = False,
-         choices: tuple | None = None):
-    """A config field with its one line of help, its unit and its valid range or choices:
-    the one source that :meth:`SLAMConfig.validate`, ``neslam config show`` and the README's
-    table are made from. ``lo`` / ``hi`` may name another field of the same section."""
-    meta = {"help": help, "unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open,
-            "choices": choices}
-    return dc_field(default=default, metadata=meta)
+# Overrides that make a run of a few tiny frames take seconds: the smoke runs of the tests and
+# of benchmarks/bad_input.py (a code path check, not a quality setting).
+SMOKE_OVERRIDES = (
+    "render.n_strat=8", "render.n_surface=8", "tracking.n_strat=4", "tracking.n_surface=8",
+    "tracking.n_pixels=128", "tracking.iters=3", "mapping.n_pixels=256", "mapping.iters=3",
+    "mapping.first_iters=10", "mapping.every=2", "mapping.keyframe_every=2",
+    "mapping.sdf_rays=256", "mapping.eikonal_points=64", "output.n_renders=1",
+    "output.render_chunk=8192", "mesh.voxel=0.12", "threads=1", "output.eval_views=4",
+    "output.mesh_views=1", "output.report=false", "mapping.final_iters=0.5",
+    "mapping.final_pixels=256",
+)
 
 
 @dataclass
@@ -218,6 +222,8 @@ class MappingConfig:
     lr_mid_joint: float = knob(0.05, "Adam lr of the mid grid in the later stages", lo=0, hi=10)
     lr_fine: float = knob(0.05, "Adam lr of the fine grid", lo=0, hi=10)
     lr_coarse: float = knob(0.05, "Adam lr of the coarse grid", lo=0, hi=10)
+    lr_detail: float = knob(
+        0.002, "Adam lr of the geometry detail hash (field.detail_levels > 0)", lo=0, hi=10)
     lr_color: float = knob(0.05, "Adam lr of the colour grid / hash table", lo=0, hi=10)
     lr_decoder: float = knob(0.005, "Adam lr of the colour decoder", lo=0, hi=10)
     lr_beta: float = knob(0.005, "Adam lr of VolSDF's beta; 0 = keep field.beta_init", lo=0, hi=10)
@@ -326,7 +332,7 @@ class SLAMConfig:
         "thread", choices=("sequential", "parallel"))
     mapping_only: bool = knob(False, "map with ground-truth poses, no tracking")
     threads: int = knob(1, "torch intra-op threads; 0 = torch's default", lo=0, hi=256)
-    field: dict = dc_field(default_factory=dict)  # overrides of neslam.field.FieldConfig
+    field: FieldConfig = dc_field(default_factory=FieldConfig)
     decoder_weights: str = knob("", "pretrained geometry decoders; empty = the shipped file")
     render: RenderConfig = dc_field(default_factory=RenderConfig)
     prior: PriorConfig = dc_field(default_factory=PriorConfig)
@@ -376,12 +382,12 @@ class SLAMConfig:
         knobs together; the first fault is a :class:`ConfigError` naming its field."""
         for name, value, meta, section in iter_knobs(self):
             if meta.get("choices") is not None:
-                _check_choice(name, value, meta["choices"])
+                check_choice(name, value, meta["choices"])
             if meta.get("lo") is not None or meta.get("hi") is not None:
                 lo, hi = (getattr(section, b) if isinstance(b, str) else b
                           for b in (meta["lo"], meta["hi"]))
-                _check_range(name, value, -math.inf if lo is None else lo,
-                             math.inf if hi is None else hi, meta["lo_open"])
+                check_range(name, value, -math.inf if lo is None else lo,
+                            math.inf if hi is None else hi, meta["lo_open"])
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ConfigError("device", f"must be 'cpu' or 'cuda[:N]', got '{self.device}'")
         for name, sec in (("render", self.render), ("tracking", self.tracking)):
@@ -392,17 +398,11 @@ class SLAMConfig:
             raise ConfigError("output.eval_strat", "eval_strat + eval_surface must be >= 2")
         if self.prior.online and self.prior.kind != "learned":
             raise ConfigError("prior.online", "needs prior.kind=learned (a network to update)")
-        from neslam.field.config import FieldConfig
-
-        if not isinstance(self.field, dict):
-            raise ConfigError("field", f"must be a mapping of FieldConfig fields, got "
-                                       f"{type(self.field).__name__}")
-        try:  # field.* overrides: a typo fails here, not at the first frame
-            FieldConfig.from_dict({"seed": self.seed, **self.field})
-        except ConfigError as e:
-            raise ConfigError(f"field.{e.field}", str(e).split("': ", 1)[-1]) from None
-        except TypeError as e:
-            raise ConfigError("field", str(e)) from None
+        if not isinstance(self.field, FieldConfig):
+            raise ConfigError("field", f"must be a FieldConfig, got {type(self.field).__name__}")
+        self.field.validate("field.")
+        if self.field.seed != 0:
+            raise ConfigError("field.seed", "a run's field takes the run's seed: set seed instead")
         if self.tracking.patch_size % 2 == 0:
             raise ConfigError("tracking.patch_size",
                               f"must be odd, got {self.tracking.patch_size}")
@@ -512,7 +512,12 @@ def _build(cls, d, prefix: str):
             kwargs[key] = _build(tp, value, name + ".")
         else:
             kwargs[key] = _coerce(name, tp, value)
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:  # a section that checks itself on construction (FieldConfig)
+        if prefix and not e.field.startswith(prefix):
+            raise ConfigError(prefix + e.field, e.message) from None
+        raise
 
 
 def _coerce(name: str, tp, value):
@@ -551,15 +556,3 @@ def _coerce(name: str, tp, value):
             raise ConfigError(name, f"expected a mapping, got {value!r}")
         return dict(value)
     return value
-
-
-def _check_choice(name: str, value, choices) -> None:
-    if value not in choices:
-        raise ConfigError(name, f"must be one of {list(choices)}, got {value!r}")
-
-
-def _check_range(name, value, lo, hi, lo_open: bool = False) -> None:
-    bad = value < lo or value > hi or (lo_open and value <= lo)
-    if bad or (isinstance(value, float) and not math.isfinite(value)):
-        lo_s = f"> {lo}" if lo_open else f">= {lo}"
-        raise ConfigError(name, f"must be {lo_s} and <= {hi}, got {value!r}")

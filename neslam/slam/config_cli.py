@@ -1,5 +1,5 @@
 """``neslam config show``: every knob of the SLAM config with its value, range or choices, unit
-and one line of help, from the config's own field metadata (``neslam.slam.config.knob``)."""
+and one line of help, from the config's own field metadata (``neslam.knobs.knob``)."""
 
 from __future__ import annotations
 

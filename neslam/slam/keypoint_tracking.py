@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from neslam.slam.tracker import KeypointTerm
+from neslam.slam.pose_losses import KeypointTerm
 
 KEYFRAME_MEMORY = 100  # keyframes whose keypoints are kept as ICP references (oldest dropped)
 
@@ -51,7 +51,7 @@ def select_tracking_keypoints(uv: torch.Tensor, depth: torch.Tensor, n: int, pat
     caller has already sampled it.
     """
     from neslam.nets.keypoint_matching import sample_depth_nearest
-    from neslam.slam.tracker import patch_offsets
+    from neslam.slam.pose_losses import patch_offsets
 
     if uv.shape[0] == 0:
         return torch.zeros(0, dtype=torch.long, device=uv.device)

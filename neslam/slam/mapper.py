@@ -28,7 +28,7 @@ from neslam.render.losses import color_l1, depth_nll_loss, eikonal_loss
 from neslam.render.volume import composite, query_samples
 from neslam.slam.bundle_adjustment import WindowPoses
 from neslam.slam.keyframes import Keyframe
-from neslam.slam.tracker import pose_loss
+from neslam.slam.pose_losses import pose_loss
 
 
 @dataclass
@@ -144,7 +144,7 @@ def projective_sdf_target(t: torch.Tensor, depth: torch.Tensor, band: float,
 
 
 SDF_KEYS = ("sdf_coarse", "sdf_mid", "sdf")
-GEOMETRY_GRIDS = ("coarse", "mid", "fine")
+GEOMETRY_GRIDS = ("coarse", "mid", "fine", "detail")
 
 
 def sdf_l1_sum(q: dict, t: torch.Tensor, depth: torch.Tensor, band: float,
@@ -215,16 +215,18 @@ class Mapper:
     def _optimizer(self) -> tuple[torch.optim.Adam, dict]:
         f, m = self.field, self.cfg.mapping
         # grid_parameters("fine") is mid + fine; the stages need them as separate lr groups
-        groups = {lvl: [f.grids[lvl].feat] for lvl in ("coarse", "mid", "fine", "color")}
+        groups = {lvl: [f.grids[lvl].feat] for lvl in ("coarse", "mid", "fine", "color", "detail")
+                  if lvl in f.grids}
         groups["decoder"] = f.color_decoder_parameters()
         groups["beta"] = [f.beta]
         opt = torch.optim.Adam([{"params": v, "lr": 0.0, "name": k} for k, v in groups.items()],
                                betas=(0.9, 0.999))
         lrs = {
             "mid": {"mid": m.lr_mid},
-            "fine": {"mid": m.lr_mid_joint, "fine": m.lr_fine},
+            "fine": {"mid": m.lr_mid_joint, "fine": m.lr_fine, "detail": m.lr_detail},
             "color": {"coarse": m.lr_coarse, "mid": m.lr_mid_joint, "fine": m.lr_fine,
-                      "color": m.lr_color, "decoder": m.lr_decoder, "beta": m.lr_beta},
+                      "detail": m.lr_detail, "color": m.lr_color, "decoder": m.lr_decoder,
+                      "beta": m.lr_beta},
         }
         return opt, lrs
 

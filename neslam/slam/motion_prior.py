@@ -3,7 +3,7 @@
 Tracking against the neural map only converges from within a few degrees of the answer. On
 hand-held real sequences (TUM fr1) the rotation changes faster than a constant-velocity model
 follows, so the guess can be pushed into the basin by OpenCV's dense RGB-D odometry
-(:mod:`neslam.baselines.dense_odometry`) between the previous and the current frame. The map
+(:mod:`neslam.odometry`) between the previous and the current frame. The map
 then refines that guess; the odometry never decides a pose by itself.
 """
 
@@ -16,7 +16,7 @@ import torch
 
 from neslam.data.frame import RGBDFrame
 from neslam.geometry import orthonormalize
-from neslam.slam.tracker import is_jump
+from neslam.slam.motion import is_jump
 
 
 class OdometryPrior:
@@ -28,7 +28,7 @@ class OdometryPrior:
 
     def __init__(self, max_translation: float, max_rotation_deg: float,
                  points: float = 0.07):
-        from neslam.baselines.dense_odometry import DenseOdometryConfig
+        from neslam.odometry import DenseOdometryConfig
 
         self.max_translation = max_translation
         self.max_rotation_deg = max_rotation_deg
@@ -49,7 +49,7 @@ class OdometryPrior:
               predict: bool = False) -> tuple[torch.Tensor, bool]:
         """``predict``: start the odometry from ``cv_guess`` (the previous frame is splatted
         into the predicted view), for motions too large for one step of it."""
-        from neslam.baselines.dense_odometry import make_odometry, relative_transform
+        from neslam.odometry import make_odometry, relative_transform
 
         if self.prev is None:
             return cv_guess, False

@@ -40,26 +40,20 @@ from neslam.data.preflight import preflight
 from neslam.errors import (
     ConfigError,
     DataError,
-    NeslamError,
     OutputError,
     RunInterrupted,
     ShapeError,
 )
+from neslam.geometry import orthonormalize
 from neslam.logs import environment, progress_bar, run_log
 from neslam.slam.checkpoint import restore
 from neslam.slam.config import SLAMConfig
 from neslam.slam.keyframes import Keyframe, frame_points, is_keyframe, select_window
 from neslam.slam.mapper import Mapper
+from neslam.slam.motion import GAP_RATIO, constant_velocity, interval_ratio
 from neslam.slam.outputs import RUN_FILE, RunFolder, prepare_folder
 from neslam.slam.priors import DepthPrior, PixelSelector, RandomPixelSelector, prior_from_config
-from neslam.slam.tracker import (
-    GAP_RATIO,
-    Tracker,
-    TrackTarget,
-    constant_velocity,
-    interval_ratio,
-    orthonormalize,
-)
+from neslam.slam.tracker import Tracker, TrackTarget
 
 log = logging.getLogger("neslam.slam")
 
@@ -211,12 +205,9 @@ class NeSLAM:
 
     # --- set-up ------------------------------------------------------------------------------
     def _make_field(self, points_w: torch.Tensor, pose: torch.Tensor):
-        from neslam.field import FieldConfig, NeuralField
+        from neslam.field import NeuralField
 
-        try:
-            fcfg = FieldConfig.from_dict({"seed": self.cfg.seed, **self.cfg.field})
-        except NeslamError as e:
-            raise type(e)(f"field.{getattr(e, 'field', '?')}", str(e)) from None
+        fcfg = replace(self.cfg.field, seed=self.cfg.seed)
         if points_w.shape[0] == 0:
             # no depth in the first frame: a room-sized box in front of the camera
             ahead = pose[:3, 3] + 2.0 * pose[:3, 2]
@@ -429,7 +420,7 @@ class NeSLAM:
         self._write_trajectory()
         try:
             self._final_mapping()
-            self._checkpoint()  # the finished map: for `neslam render` / `neslam mesh`
+            self._checkpoint(in_loop=False)  # the finished map: `neslam render` / `neslam mesh`
             summary = self._finish(dataset, gt, wall)
             if self.viewer is not None and (self.out.root / "mesh.ply").is_file():
                 import trimesh
@@ -515,9 +506,10 @@ class NeSLAM:
             for s, h in old.items():
                 signal.signal(s, h)
 
-    def _checkpoint(self) -> bool:
+    def _checkpoint(self, in_loop: bool = True) -> bool:
         """checkpoint.pt of the state before frame ``_next_frame`` (parallel mode: once the
-        mapper has finished every queued job, so that nothing moves while it is saved)."""
+        mapper has finished every queued job, so that nothing moves while it is saved).
+        ``in_loop=False``: the finished map's, timed apart from the frame loop's stages."""
         from neslam.slam.checkpoint import checkpoint_path, save_checkpoint
 
         if not self._mapper_idle():
@@ -525,8 +517,11 @@ class NeSLAM:
         t = time.perf_counter()
         nbytes = save_checkpoint(self, checkpoint_path(self.out.root), self._next_frame,
                                  self._dataset)
-        self.stage_s["checkpoint"] = self.stage_s.get("checkpoint", 0.0) \
-            + time.perf_counter() - t
+        if in_loop:
+            self.stage_s["checkpoint"] = self.stage_s.get("checkpoint", 0.0) \
+                + time.perf_counter() - t
+        else:
+            self._final_checkpoint_s = time.perf_counter() - t
         self._last_checkpoint = time.perf_counter()
         self.out.write_status(frames_done=self._next_frame,
                               checkpoint={"next_frame": self._next_frame, "time": _now(),
@@ -557,7 +552,7 @@ class NeSLAM:
         saved = False
         try:
             if self._at_boundary and self._next_frame > 0:
-                saved = self._checkpoint()
+                saved = self._checkpoint(in_loop=False)
             self._take_up_refined(None)
             self._apply_refined()
             self._write_trajectory()
@@ -918,6 +913,7 @@ class NeSLAM:
             "mapping_s_per_frame": self.mapper.stats.seconds / n if st.poses else math.nan,
             "mapping_calls": self.mapper.stats.calls if st.poses else 0,
             "final_mapping_s": getattr(self, "_final_mapping_s", 0.0),
+            "final_checkpoint_s": getattr(self, "_final_checkpoint_s", 0.0),
             "peak_rss_mb": peak_mb,
             "threads": torch.get_num_threads(),
             "mode": self.cfg.mode,

@@ -32,81 +32,18 @@ from neslam.geometry import (
     PoseParameter,
     orthonormalize,
     pixel_rays,
-    pose_distance,
     pose_inverse,
     project,
-    se3_exp,
-    se3_log,
 )
 from neslam.render import render_rays, sample_along_rays
-from neslam.render.losses import color_l1, uncertainty_depth_loss
-
-
-def patch_offsets(size: int, device=None) -> torch.Tensor:
-    """Pixel offsets ``(size * size, 2)`` of a square patch centred on 0, centre first."""
-    r = size // 2
-    dv, du = torch.meshgrid(torch.arange(-r, r + 1.0, device=device),
-                            torch.arange(-r, r + 1.0, device=device), indexing="ij")
-    off = torch.stack([du, dv], -1).reshape(-1, 2)
-    centre = off.abs().sum(-1) == 0
-    return torch.cat([off[centre], off[~centre]])
-
-
-def expand_patches(uv: torch.Tensor, size: int, width: int, height: int) -> torch.Tensor:
-    """Pixels ``(N * size^2, 2)`` of the ``size x size`` patch around each of ``uv (N, 2)``,
-    clamped to the image (patches are contiguous per keypoint)."""
-    off = patch_offsets(size, uv.device).to(uv.dtype)
-    px = uv.round()[:, None, :] + off[None]
-    px[..., 0] = px[..., 0].clamp(0, width - 1)
-    px[..., 1] = px[..., 1].clamp(0, height - 1)
-    return px.reshape(-1, 2)
-
-
-@dataclass
-class KeypointTerm:
-    """What the ICP term needs: the previous frame's keypoints ``uv (N, 2)`` with their depth
-    ``(N,)``, descriptors ``(N, D)`` and camera-to-world pose ``(4, 4)``, and this frame's
-    detections ``cur_uv (M, 2)`` / ``cur_desc (M, D)``."""
-
-    prev_uv: torch.Tensor
-    prev_depth: torch.Tensor
-    prev_desc: torch.Tensor
-    prev_pose: torch.Tensor
-    cur_uv: torch.Tensor
-    cur_desc: torch.Tensor
-
-
-GAP_RATIO = 1.5  # a frame interval this much longer (or shorter) than the last: dropped frames
-
-
-def constant_velocity(T_prev: torch.Tensor, T_prev2: torch.Tensor | None,
-                      dt_ratio: float = 1.0) -> torch.Tensor:
-    """Pose guess ``(4, 4)``: repeat the last relative motion, ``T_prev (T_prev2^-1 T_prev)``.
-
-    ``dt_ratio`` is this frame's interval over the last one; where it departs from 1 by
-    :data:`GAP_RATIO` (frames were dropped before this one, or before the last) the motion is
-    scaled by it on SE(3), so the guess keeps the camera's velocity, not its step.
-    """
-    if T_prev2 is None:
-        return T_prev.clone()
-    rel = pose_inverse(T_prev2) @ T_prev
-    if not 1 / GAP_RATIO < dt_ratio < GAP_RATIO:
-        rel = se3_exp(float(dt_ratio) * se3_log(rel[None]))[0]
-    return orthonormalize(T_prev @ rel)
-
-
-def interval_ratio(stamps: list) -> float:
-    """``(t_k - t_k-1) / (t_k-1 - t_k-2)`` of the last three timestamps (1 where undefined)."""
-    if len(stamps) < 3 or not stamps[-2] - stamps[-3] > 0 or not stamps[-1] - stamps[-2] > 0:
-        return 1.0
-    return (stamps[-1] - stamps[-2]) / (stamps[-2] - stamps[-3])
-
-
-def is_jump(T_a: torch.Tensor, T_b: torch.Tensor, max_translation: float,
-            max_rotation_deg: float) -> bool:
-    """Whether ``T_b (4, 4)`` lies beyond the jump limits (m, deg) of ``T_a (4, 4)``."""
-    dt, dr = pose_distance(T_a, T_b)
-    return dt > max_translation or dr > max_rotation_deg
+from neslam.slam.motion import is_jump
+from neslam.slam.pose_losses import (
+    KeypointTerm,
+    depth_inliers,
+    expand_patches,
+    gather,
+    pose_loss,
+)
 
 
 @dataclass
@@ -133,41 +70,6 @@ class TrackTarget:
     keypoints: torch.Tensor | None = None
     icp: KeypointTerm | None = None
     icp_refs: tuple = ()
-
-
-def gather(img: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-    """Values of ``(H, W, ...)`` at the nearest pixels of ``uv (N, 2)``."""
-    H, W = img.shape[:2]
-    u = uv[:, 0].round().long().clamp(0, W - 1)
-    v = uv[:, 1].round().long().clamp(0, H - 1)
-    return img[v, u]
-
-
-def depth_inliers(out: dict, D: torch.Tensor, min_valid: int) -> torch.Tensor | None:
-    """Rays ``(N,)`` with valid depth ``D`` and no gross residual against the rendered
-    ``out["depth"]``, or None when fewer than ``min_valid`` have depth."""
-    valid = D > 0
-    if int(valid.sum()) < min_valid:
-        return None
-    # NICE-SLAM's outlier rejection: residuals far above the median are occlusions or
-    # unmapped surface, not pose error.
-    res = (out["depth"].detach() - D).abs()
-    return valid & (res < 10 * res[valid].median() + 1e-6)
-
-
-def pose_loss(out: dict, D: torch.Tensor, C: torch.Tensor, color_weight: float,
-              min_valid: int) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """NICE-SLAM's pose loss ``L_D_v + lambda_1 L_c`` of rendered rays ``out`` against depth
-    ``D (N,)`` and colour ``C (N, 3)``, and the depth inliers it used (None: colour only)."""
-    # without the colour term the render needs no colour (a cheaper "fine" query)
-    loss = color_weight * color_l1(out["color"], C) if color_weight > 0 else D.new_zeros(())
-    keep = depth_inliers(out, D, min_valid)
-    if keep is not None:
-        loss = loss + uncertainty_depth_loss(
-            D[keep], out["depth_coarse"][keep], out["var_coarse"][keep],
-            out["depth"][keep], out["var"][keep],
-        )
-    return loss, keep
 
 
 class Tracker:
@@ -364,9 +266,3 @@ class Tracker:
             T = orthonormalize(gn.apply_step(T, xi))
         n_done = it + 1 if c.gn_iters else 0
         return T.detach().clone(), first, last, reason, n_done
-
-
-def perturb_pose(T: torch.Tensor, xi) -> torch.Tensor:
-    """``T exp(xi)`` for a ``(6,)`` tangent ``[v, w]`` (tests, robustness experiments)."""
-    xi = torch.as_tensor(xi, dtype=T.dtype, device=T.device)
-    return T @ se3_exp(xi[None])[0]

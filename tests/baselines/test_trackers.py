@@ -4,17 +4,18 @@ import numpy as np
 import pytest
 import torch
 
-from neslam.baselines.common import MotionModel, run_tracker, save_result
-from neslam.baselines.dense_odometry import (
-    DenseOdometry,
-    DenseOdometryConfig,
-    make_odometry,
-    relative_transform,
-)
+from neslam.baselines.common import run_tracker, save_result
 from neslam.baselines.orb import ORBConfig, ORBOdometry
 from neslam.data.trajectory import read_tum_trajectory
 from neslam.errors import ConfigError
 from neslam.geometry import se3_exp
+from neslam.odometry import (
+    DenseOdometry,
+    DenseOdometryConfig,
+    MotionModel,
+    make_odometry,
+    relative_transform,
+)
 
 from .conftest import FrameList, ate_cm, blank_frame, static_cm
 
@@ -113,8 +114,8 @@ def test_trajectory_written_and_readable(small_dataset, results, tmp_path):
 
 
 def test_orthonormalize_repairs_drifted_rotation():
-    from neslam.baselines.common import orthonormalize
     from neslam.geometry import is_valid_pose
+    from neslam.odometry.motion import orthonormalize
 
     T = se3_exp(torch.tensor([[0.1, 0.2, 0.3, 0.3, -0.2, 0.1]], dtype=torch.float64))[0].numpy()
     bad = T.copy()

@@ -103,8 +103,11 @@ def test_grid_parameter_stages_and_beta():
     field = NeuralField(FieldConfig(), BOUNDS)
     g = field.grids
     assert field.grid_parameters("mid") == [g["mid"].feat]
-    assert field.grid_parameters("fine") == [g["mid"].feat, g["fine"].feat]
-    assert len(field.grid_parameters("color")) == 4
+    assert field.grid_parameters("fine") == [g["mid"].feat, g["fine"].feat, g["detail"].feat]
+    assert len(field.grid_parameters("color")) == 5  # coarse, mid, fine, colour, detail
+    plain = NeuralField(FieldConfig(detail_levels=0), BOUNDS)
+    assert plain.grid_parameters("fine") == [plain.grids["mid"].feat, plain.grids["fine"].feat]
+    assert "detail" not in plain.grids
     assert isinstance(field.beta, torch.nn.Parameter)
     assert torch.isclose(field.effective_beta(), torch.tensor(field.cfg.beta_init))
     field.set_trainable(None)

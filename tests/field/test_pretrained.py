@@ -47,13 +47,14 @@ def test_grid_only_fit_of_heldout_box_scene():
     # A room with one box: not among the procedural training rooms.
     room = Room((0.3, -0.2, 1.0), (1.1, 0.9, 1.0),
                 [("box", {"center": (0.5, 0.0, 0.35), "half": (0.3, 0.25, 0.35)})])
-    field = NeuralField(FieldConfig(), room.bounds(0.3))
+    # no detail hash: this is the decoders' test (at the grids' lr 0.02 the hash overfits)
+    field = NeuralField(FieldConfig(detail_levels=0), room.bounds(0.3))
     field.load_pretrained_decoders()
     mae = _fit_mae(field, room, FIT_ITERS)
     assert mae < MAE_NEAR_CM
     # The pretrained decoders are what makes a fit this short work.
     torch.manual_seed(0)
-    untrained = NeuralField(FieldConfig(), room.bounds(0.3))
+    untrained = NeuralField(FieldConfig(detail_levels=0), room.bounds(0.3))
     for p in untrained.geometry_decoder_parameters():
         p.requires_grad_(False)
     assert _fit_mae(untrained, room, FIT_ITERS) > 1.5 * mae

@@ -4,6 +4,7 @@ import pytest
 import yaml
 
 from neslam.errors import ConfigError
+from neslam.field import FieldConfig
 from neslam.slam.config import SLAMConfig, load_config, merge, parse_override
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "slam"
@@ -169,7 +170,20 @@ def test_field_overrides_are_checked_with_the_config():
         load_config(None, ["field.sdff=1"])
     with pytest.raises(ConfigError, match="field.query_chunk"):
         load_config(None, ["field.query_chunk=0"])
-    assert load_config(None, ["field.channels=16"]).field == {"channels": 16}
+    with pytest.raises(ConfigError, match="field.channels"):
+        load_config(None, ["field.channels=1.5"])
+    with pytest.raises(ConfigError, match="field.hash_finest"):
+        load_config(None, ["field.hash_finest=0.5"])  # above hash_coarsest
+    with pytest.raises(ConfigError, match="field.seed"):
+        load_config(None, ["field.seed=3"])  # a run's field takes the run's seed
+    cfg = load_config(None, ["field.channels=16"])
+    assert cfg.field.channels == 16 and cfg.field.hidden == FieldConfig().hidden
+    # the typed section round-trips through the saved config of a run
+    assert SLAMConfig.from_saved(cfg.to_dict()).field == cfg.field
+    # a run folder written while the section was a dict of overrides loads the same
+    old = SLAMConfig().to_dict()
+    old["field"] = {"channels": 16}
+    assert SLAMConfig.from_saved(old).field == cfg.field
 
 
 def test_a_saved_config_of_an_older_run_gets_its_kinds_values():

@@ -11,7 +11,8 @@ from neslam.errors import ConfigError
 from neslam.geometry import Intrinsics, pixel_grid, pixel_rays, pose_inverse, se3_log
 from neslam.slam.config import load_config
 from neslam.slam.gauss_newton import NormalEquations, render_with_jacobians
-from neslam.slam.tracker import Tracker, TrackTarget, perturb_pose
+from neslam.slam.motion import perturb_pose
+from neslam.slam.tracker import Tracker, TrackTarget
 
 INTR = Intrinsics(60.0, 60.0, 31.5, 23.5, 64, 48)
 
@@ -208,7 +209,7 @@ def test_gauss_newton_icp_term_alone_recovers_the_motion():
     reach that motion: the ICP Jacobians and the pair search agree."""
     from neslam.geometry import project, transform_points, unproject
     from neslam.slam import gauss_newton as gn
-    from neslam.slam.tracker import KeypointTerm
+    from neslam.slam.pose_losses import KeypointTerm
 
     gen = torch.Generator().manual_seed(3)
     K = INTR.matrix_tensor()

@@ -13,14 +13,9 @@ from neslam.geometry import pose_inverse, project, se3_log, transform_points, un
 from neslam.slam import NeSLAM
 from neslam.slam.config import load_config
 from neslam.slam.keypoint_tracking import KeypointFrontend
-from neslam.slam.tracker import (
-    KeypointTerm,
-    Tracker,
-    TrackTarget,
-    expand_patches,
-    patch_offsets,
-    perturb_pose,
-)
+from neslam.slam.motion import perturb_pose
+from neslam.slam.pose_losses import KeypointTerm, expand_patches, patch_offsets
+from neslam.slam.tracker import Tracker, TrackTarget
 
 K = torch.tensor([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
 

@@ -7,7 +7,45 @@ device: cpu
 mode: parallel
 mapping_only: false
 threads: 1
-field: {}
+field:
+  voxel_coarse: 2.0
+  voxel_mid: 0.32
+  voxel_fine: 0.16
+  voxel_color: 0.16
+  channels: 32
+  color_channels: 0
+  color_encoding: hash
+  hash_levels: 4
+  hash_features: 4
+  hash_log2_table: 16
+  hash_coarsest: 0.16
+  hash_finest: 0.02
+  detail_levels: 4
+  detail_features: 1
+  detail_log2_table: 18
+  detail_coarsest: 0.08
+  detail_finest: 0.02
+  hidden: 32
+  n_layers: 5
+  skip: 2
+  color_layers: 5
+  fourier_features: 16
+  fourier_scale: 1.0
+  color_fourier_scale: 4.0
+  fourier_seed: 0
+  sdf: true
+  beta_init: 0.005
+  beta_min: 0.001
+  truncation: 0.3
+  occupancy_empty_logit: -20.0
+  grid_init_std: 0.01
+  free_space_init: false
+  margin: 0.5
+  bounds_step: 0.5
+  max_extent: 100.0
+  query_chunk: 16384
+  kernel: auto
+  seed: 0
 decoder_weights: ''
 render:
   near: 0.1
@@ -98,6 +136,7 @@ mapping:
   lr_mid_joint: 0.05
   lr_fine: 0.05
   lr_coarse: 0.05
+  lr_detail: 0.002
   lr_color: 0.05
   lr_decoder: 0.005
   lr_beta: 0.005

@@ -2,7 +2,8 @@
 
 Writes ``trajectory.txt`` (TUM) and ``stats.json`` (frames lost, timings, and ATE / RPE when
 the sequence has ground truth); ``tsdf`` writes ``mesh.ply`` (and Acc / Comp when the folder
-has a ``mesh.ply`` ground truth).
+has a ``mesh.ply`` ground truth). It lives in the bench, whose method runners and scorers it
+runs one at a time, so that the baselines themselves import nothing above them.
 """
 
 from __future__ import annotations

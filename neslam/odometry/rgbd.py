@@ -5,7 +5,8 @@ OpenCV 5.x API: ``cv2.Odometry(OdometryType, OdometrySettings, OdometryAlgoType)
 camera points into the destination camera (checked against TUM ground truth). Frames are
 matched either to the previous frame or to a keyframe that is replaced once the camera
 has moved far enough from it; a failed match coasts on a constant-velocity model and is
-counted lost.
+counted lost. SLAM's motion prior (:mod:`neslam.slam.motion_prior`) and the dense-odometry
+baseline (``neslam baseline odometry``) both run it.
 """
 
 from __future__ import annotations
@@ -16,16 +17,16 @@ import cv2
 import numpy as np
 import torch
 
-from neslam.baselines.common import (
+from neslam.data.frame import RGBDFrame
+from neslam.errors import ConfigError
+from neslam.geometry import splat_depth
+from neslam.odometry.motion import (
     MotionModel,
     frame_usable,
     gray_u8,
     orthonormalize,
     relative_motion,
 )
-from neslam.data.frame import RGBDFrame
-from neslam.errors import ConfigError
-from neslam.geometry import splat_depth
 
 ODOMETRY_TYPES = {
     "rgbd": cv2.OdometryType_RGB_DEPTH,
