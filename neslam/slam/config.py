@@ -20,7 +20,7 @@ import yaml
 
 from neslam.errors import ConfigError
 from neslam.field.config import FieldConfig
-from neslam.knobs import check_choice, check_range, knob
+from neslam.knobs import check_knobs, knob
 
 DATASET_KINDS = ("auto", "tum", "replica", "scannet", "synthetic")
 
@@ -380,14 +380,10 @@ class SLAMConfig:
     def validate(self) -> None:
         """Every knob against its range or choices (:func:`knob`), then the rules that tie
         knobs together; the first fault is a :class:`ConfigError` naming its field."""
-        for name, value, meta, section in iter_knobs(self):
-            if meta.get("choices") is not None:
-                check_choice(name, value, meta["choices"])
-            if meta.get("lo") is not None or meta.get("hi") is not None:
-                lo, hi = (getattr(section, b) if isinstance(b, str) else b
-                          for b in (meta["lo"], meta["hi"]))
-                check_range(name, value, -math.inf if lo is None else lo,
-                            math.inf if hi is None else hi, meta["lo_open"])
+        check_knobs(self)
+        for f in dataclasses.fields(self):
+            if dataclasses.is_dataclass(getattr(self, f.name)):
+                check_knobs(getattr(self, f.name), f"{f.name}.")
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ConfigError("device", f"must be 'cpu' or 'cuda[:N]', got '{self.device}'")
         for name, sec in (("render", self.render), ("tracking", self.tracking)):
