@@ -25,6 +25,7 @@ from neslam.field.analytic import random_room, training_samples
 from neslam.field.config import FieldConfig
 from neslam.field.decoders import build_geometry_decoders
 from neslam.field.field import NeuralField, default_weights_path
+from neslam.io_utils import atomic_torch_save
 from neslam.logs import progress_bar
 
 NEAR_SURFACE = 0.05  # metres: the band the fitting error is reported on
@@ -139,12 +140,6 @@ def heldout_error(decoders, cfg: FieldConfig, n_rooms: int, iters: int, batch: i
     return sdf_errors(fields, test)
 
 
-def save_atomic(obj, path: Path) -> None:
-    from neslam.io_utils import atomic_torch_save
-
-    atomic_torch_save(obj, path)  # mode 0644: the file ships with the package
-
-
 def train(args) -> dict:
     # no detail hash: it would take up the residual the decoders are trained to read
     cfg = FieldConfig(sdf=not args.occupancy, detail_levels=0)
@@ -214,7 +209,7 @@ def main(args) -> int:
     out = args.out or Path("runs/train") / default_weights_path(
         FieldConfig(sdf=not args.occupancy)).name
     blob = train(args)
-    save_atomic(blob, out)
+    atomic_torch_save(blob, out)  # mode 0644: the file ships with the package
     keys = ("train_seconds", "heldout_seconds", "train", "heldout", "heldout_random_decoders")
     figures = {k: blob["meta"][k] for k in keys}
     print(json.dumps({"out": str(out), **figures}, indent=2, default=str))
