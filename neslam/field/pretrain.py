@@ -10,6 +10,7 @@ Wired by the lead as ``neslam train decoders`` (``add_arguments`` / ``main``).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import sys
@@ -45,7 +46,7 @@ def make_rooms(n: int, seed: int, cfg: FieldConfig, n_samples: int):
 
 def room_field(room, cfg: FieldConfig, decoders: nn.ModuleDict, seed: int) -> NeuralField:
     """A field over ``room`` whose decoders are the shared ``decoders`` module."""
-    field = NeuralField(FieldConfig.from_dict({**cfg.__dict__, "seed": seed}), room.bounds(0.4))
+    field = NeuralField(dataclasses.replace(cfg, seed=seed), room.bounds(0.4))
     field.decoders = decoders
     return field
 

@@ -380,10 +380,15 @@ class SLAMConfig:
     def validate(self) -> None:
         """Every knob against its range or choices (:func:`knob`), then the rules that tie
         knobs together; the first fault is a :class:`ConfigError` naming its field."""
+        if not isinstance(self.field, FieldConfig):
+            raise ConfigError("field", f"must be a FieldConfig, got {type(self.field).__name__}")
         check_knobs(self)
         for f in dataclasses.fields(self):
-            if dataclasses.is_dataclass(getattr(self, f.name)):
-                check_knobs(getattr(self, f.name), f"{f.name}.")
+            sec = getattr(self, f.name)
+            if hasattr(sec, "validate"):  # a section with rules of its own (FieldConfig)
+                sec.validate(f"{f.name}.")
+            elif dataclasses.is_dataclass(sec):
+                check_knobs(sec, f"{f.name}.")
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ConfigError("device", f"must be 'cpu' or 'cuda[:N]', got '{self.device}'")
         for name, sec in (("render", self.render), ("tracking", self.tracking)):
@@ -394,9 +399,6 @@ class SLAMConfig:
             raise ConfigError("output.eval_strat", "eval_strat + eval_surface must be >= 2")
         if self.prior.online and self.prior.kind != "learned":
             raise ConfigError("prior.online", "needs prior.kind=learned (a network to update)")
-        if not isinstance(self.field, FieldConfig):
-            raise ConfigError("field", f"must be a FieldConfig, got {type(self.field).__name__}")
-        self.field.validate("field.")
         if self.field.seed != 0:
             raise ConfigError("field.seed", "a run's field takes the run's seed: set seed instead")
         if self.tracking.patch_size % 2 == 0:
