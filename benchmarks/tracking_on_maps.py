@@ -97,7 +97,7 @@ def track_one(system, cfg, field, frames, gt, j, seed, start, odometry, net):
     K = frame.intrinsics.matrix_tensor("cpu")
     kps = icp = None
     if cfg.tracking.selector == "keypoints":
-        fe = KeypointFrontend(cfg, net=net)
+        fe = KeypointFrontend.from_config(cfg, net=net)
         prev = system._prepare(frames[j - 1], torch.from_numpy(gt[j - 1]))
         fe.remember(fe.detect(prev.color, prev.depth), prev.pose)
         det = fe.detect(kf.color, kf.depth)
@@ -106,7 +106,7 @@ def track_one(system, cfg, field, frames, gt, j, seed, start, odometry, net):
             guess = init.float() if init is not None else guess
         kps, icp = fe.target_parts(det, j)
     sel = RandomPixelSelector(seed, cfg.tracking.edge)
-    tracker = Tracker(cfg, cfg.tracking.lr, seed)
+    tracker = Tracker.from_config(cfg, cfg.tracking.lr, seed)
     target = TrackTarget(kf.color, kf.depth, kf.std, K, kps, icp)
     res = tracker.track(field, target, guess, lambda n: sel(frame, n))
     T_gt = torch.from_numpy(gt[j])

@@ -36,3 +36,23 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def synth_small(tmp_path_factory):
+    """20 frames of the synthetic room at 320x240, default noise (generated once; the
+    baseline and odometry trackers' tests)."""
+    from neslam.data.synth import generate
+
+    return generate(tmp_path_factory.mktemp("synth") / "room", n_frames=20, width=320,
+                    height=240, seed=0, progress=False)
+
+
+@pytest.fixture(scope="session")
+def small_dataset(synth_small):
+    """The sequence loaded once into memory (each test would otherwise re-read the PNGs)."""
+    from neslam.data import open_dataset
+    from tests.baselines.conftest import FrameList
+
+    ds = open_dataset(synth_small)
+    return FrameList(list(ds), ds.root, ds.intrinsics, ds.gt_poses(), ds.timestamps())

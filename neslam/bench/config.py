@@ -14,7 +14,6 @@ import yaml
 from neslam.errors import ConfigError, DataError
 
 METHOD_TYPES = ("orb", "odometry", "colmap", "tsdf", "neslam")
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass
@@ -150,8 +149,6 @@ def load_bench_config(path: str | Path) -> BenchConfig:
 
 
 def resolve_path(p: str) -> Path:
-    """A dataset path as given: absolute, relative to the working directory, or to the repo."""
-    q = Path(p).expanduser()
-    if q.is_absolute() or q.exists():
-        return q
-    return REPO_ROOT / q
+    """A dataset or cache path as given: absolute, or relative to the working directory (as
+    the shipped configs are written for a checkout's root)."""
+    return Path(p).expanduser()

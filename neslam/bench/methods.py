@@ -144,8 +144,7 @@ def run_neslam(dataset, spec, ctx: Context) -> MethodOutput:
     stamps, poses = read_tum_trajectory(traj)
     ts = dataset.timestamps()
     idx = np.array([int(np.argmin(np.abs(ts - s))) for s in stamps])
-    failures = summary.get("tracking", {}).get("failed_frames", []) if isinstance(summary, dict) \
-        else []
+    failures = summary.get("tracking", {}).get("failed_frames", [])
     lost = np.zeros(len(poses), bool)
     pos = {int(i): k for k, i in enumerate(idx)}
     for item in failures:

@@ -1,6 +1,6 @@
 # neslam bench: every method on every dataset, one table.
 #   neslam bench --config configs/bench.yaml --out runs/bench
-# Relative dataset paths are tried from the working directory, then from the repo root.
+# Relative paths are read from the working directory (the checkout's root for these).
 cache: runs/bench_cache   # synthetic scenes are generated here once and reused
 reference: odometry       # "time ratio" = s/frame divided by this method's, same dataset
 repeats: 1                # >1 reruns each row for the spread of its total time

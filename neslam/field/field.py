@@ -317,6 +317,27 @@ class NeuralField(nn.Module):
             out["color"] = torch.where(inside[:, None], rgb, torch.zeros_like(rgb))
         return out
 
+    def surface_color(self, x: torch.Tensor, decoder: bool = True) -> torch.Tensor:
+        """Colour ``(N, 3)`` at world points ``(N, 3)`` with the geometry read, not trained:
+        the geometry decoders' features enter the colour decoder without gradients, so a
+        loss on it moves only the colour grid and (``decoder``) the colour decoder (points
+        outside the bounds are black)."""
+        if x.dim() != 2 or x.shape[-1] != 3:
+            raise ShapeError(f"points must be (N, 3), got {tuple(x.shape)}")
+        g, d = self.grids, self.decoders
+        with torch.no_grad():
+            _, z0 = d["coarse"](x, g["coarse"](x))
+            f_m = g["mid"](x)
+            _, z1 = d["mid"](x, f_m)
+            _, z2 = d["fine"](x, f_m, g["fine"](x))
+        args = (x, z0, z1, z2, g["color"](x))
+        if decoder:
+            rgb = self.color_decoder(*args)
+        else:  # the decoder's weights read as constants (thread-safe: no flag is toggled)
+            weights = {k: v.detach() for k, v in self.color_decoder.named_parameters()}
+            rgb = torch.func.functional_call(self.color_decoder, weights, args)
+        return torch.where(self.inside(x)[:, None], rgb, torch.zeros_like(rgb))
+
     def _chunked(self, x: torch.Tensor, stage: str, key: str, chunk: int) -> torch.Tensor:
         if x.shape[0] <= chunk:
             return self.query(x, stage, coarse=False)[key]

@@ -1,11 +1,11 @@
 """Checkpoints of a run: everything the frame loop carries from one frame to the next.
 
 A checkpoint holds the map (grids, decoders, their optimiser state), the keyframes, the poses,
-the tracker, odometry, keypoint net and depth net with their optimisers, and every random
-generator, taken at a frame boundary; :func:`restore` puts them back, so a sequential run
-resumed from frame ``k`` continues exactly as the uninterrupted run would (the test kills a
-run with SIGKILL and compares trajectories bit for bit). The file is a ``torch.save`` pickle,
-written atomically: load only checkpoints of your own runs.
+the tracking front end (tracker, odometry, keypoint net), the depth net with their optimisers,
+and every random generator, taken at a frame boundary; :func:`restore` puts them back, so a
+sequential run resumed from frame ``k`` continues exactly as the uninterrupted run would (the
+test kills a run with SIGKILL and compares trajectories bit for bit). The file is a
+``torch.save`` pickle, written atomically: load only checkpoints of your own runs.
 """
 
 from __future__ import annotations
@@ -20,13 +20,13 @@ import torch
 from neslam.errors import DataError
 from neslam.io_utils import atomic_torch_save
 
-FORMAT = 1
+FORMAT = 2
 CHECKPOINT = "checkpoint.pt"
 # what the frame loop carries between frames: NeSLAM attributes, pickled in one call so that
 # shared objects (the mapper's field is the field) stay shared
-PARTS = ("field", "mapper", "tracker", "keypoints", "odometry", "depth_prior",
-         "pixel_selector", "state", "stage_s", "_gen_kf", "_gen_prior", "_published",
-         "_map_jobs", "_tracked_map", "_applied", "_track_field")
+PARTS = ("field", "mapper", "front", "depth_prior", "pixel_selector", "state", "stage_s",
+         "_gen_kf", "_gen_prior", "_published", "_map_jobs", "_tracked_map", "_applied",
+         "_track_field")
 
 
 def rng_states(device: torch.device) -> dict:

@@ -242,6 +242,13 @@ class MappingConfig:
         512, "rays per iteration whose samples get the SDF supervision", lo=0, hi=10_000_000)
     sdf_samples: int = knob(
         16, "extra uniform samples per such ray in [near, D + band]", lo=0, hi=10_000)
+    surface_color_points: int = knob(
+        0, "points per colour-stage iteration on the observed surface (a window pixel's depth), "
+        "whose colour L1 trains the colour grid and decoder alone", lo=0, hi=10_000_000)
+    surface_color_weight: float = knob(
+        0.3, "weight of that colour L1", lo=0, hi=100)
+    surface_color_decoder: bool = knob(
+        True, "that L1 trains the colour decoder too (else the colour grid alone)")
     hole_rays: int = knob(
         0, "rays per colour-stage iteration from pixels without depth: their colour, placed near "
         "the nearest measured depth",
@@ -280,6 +287,9 @@ class MappingConfig:
 class MeshConfig:
     voxel: float = knob(0.03, "marching-cubes step", unit="m", lo=1e-3, hi=10)
     cull: bool = knob(True, "remove mesh parts no keyframe saw")
+    cull_frames: str = knob(
+        "keyframes", "frames whose depth decides what was seen: every tracked frame or keyframes",
+        choices=("all", "keyframes"))
     depth_tol: float = knob(
         0.1, "depth behind the observed surface still counted as seen", unit="m", lo=0, hi=10)
     free_space_tol: float = knob(
@@ -303,7 +313,8 @@ class OutputConfig:
     floater_tol: float = knob(
         0.05, "mesh in front of an observed depth by more than this counts as floater",
         unit="m", lo=0, hi=10, lo_open=True)
-    n_renders: int = knob(3, "frames rendered into renders/ (and priors/)", lo=0, hi=10_000)
+    n_renders: int = knob(
+        3, "frames rendered into renders/ (and keyframes into priors/)", lo=0, hi=10_000)
     render_step: int = knob(2, "renders/ use every k-th pixel", lo=1, hi=64)
     mesh_views: int = knob(4, "PNG pictures of the mesh in mesh_views/", lo=0, hi=100)
     render_strat: int = knob(8, "stratified samples of the *_guided renders", lo=0, hi=1024)

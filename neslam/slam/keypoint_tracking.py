@@ -101,19 +101,23 @@ def pnp_ransac(points: np.ndarray, uv: np.ndarray, K: np.ndarray, px: float, min
 
 
 class KeypointFrontend:
-    """``cfg`` is the whole :class:`~neslam.slam.config.SLAMConfig`."""
+    """The keypoint part of tracking with a run's config sections: ``tracking`` (selection,
+    ICP), ``refine`` (online refinement), ``render`` and ``output`` (the refinement's views
+    of the map); ``seed`` seeds the refinement and the keypoint fit."""
 
-    def __init__(self, cfg, device="cpu", net=None):
+    def __init__(self, tracking, refine, render, output, seed: int = 0, device="cpu",
+                 net=None):
         from neslam.nets import KeypointNet, KeypointRefiner
 
-        self.cfg = cfg
+        self.tracking, self.refine, self.render, self.output = tracking, refine, render, output
+        self.seed = seed
         self.net = net if net is not None else KeypointNet.from_pretrained(device=device)
-        r = cfg.refine
         self.refiner = None
-        if r.enabled:
-            self.refiner = KeypointRefiner(self.net, n_views=r.views, rot_deg=r.rot_deg,
-                                           trans_m=r.trans_m, steps=r.steps, lr=r.lr,
-                                           seed=cfg.seed, train=r.train)
+        if refine.enabled:
+            self.refiner = KeypointRefiner(self.net, n_views=refine.views,
+                                           rot_deg=refine.rot_deg, trans_m=refine.trans_m,
+                                           steps=refine.steps, lr=refine.lr, seed=seed,
+                                           train=refine.train)
         self.prev: KeypointTerm | None = None
         self.prev_index: int | None = None
         self.keyframe_terms: list[tuple[int, KeypointTerm]] = []  # (frame index, keypoints)
@@ -125,11 +129,16 @@ class KeypointFrontend:
         self.detect_seconds = 0.0
         self.refine_seconds = 0.0
 
+    @classmethod
+    def from_config(cls, cfg, device="cpu", net=None) -> KeypointFrontend:
+        """The front end of a whole ``SLAMConfig`` (it keeps the sections it reads)."""
+        return cls(cfg.tracking, cfg.refine, cfg.render, cfg.output, cfg.seed, device, net)
+
     def detect(self, color: torch.Tensor, depth: torch.Tensor) -> Detections:
         """Keypoints of a frame: colour ``(H, W, 3)``, prior depth ``(H, W)``."""
         from neslam.nets.keypoint_matching import sample_depth_nearest
 
-        c = self.cfg.tracking
+        c = self.tracking
         t0 = time.perf_counter()
         det = self.net.detect(color, k=c.icp_keypoints, threshold=c.keypoint_threshold,
                               nms_radius=c.keypoint_nms, border=max(c.edge, 4))
@@ -144,7 +153,7 @@ class KeypointFrontend:
 
     def target_parts(self, det: Detections, index: int):
         """``(keypoints or None, icp term or None)`` for a :class:`TrackTarget`."""
-        c = self.cfg.tracking
+        c = self.tracking
         kps = det.track_uv
         if kps.shape[0] < max(c.min_keypoints, 1):
             self.fallbacks.append(index)
@@ -165,7 +174,7 @@ class KeypointFrontend:
         from neslam.geometry import pose_inverse, ransac_rigid, unproject
         from neslam.nets.keypoint_matching import match_projections, project_keypoints
 
-        c, p = self.cfg.tracking, self.prev
+        c, p = self.tracking, self.prev
         if p is None or det.uv.shape[0] < 3 or p.prev_uv.shape[0] < 3:
             return None, 0
         T_cur_prev = pose_inverse(guess.float()) @ p.prev_pose
@@ -185,7 +194,7 @@ class KeypointFrontend:
             dst = unproject(det.uv[j[ok]], det.depth[j[ok]][:, None], K)
             fit = ransac_rigid(src.double().cpu().numpy(), dst.double().cpu().numpy(),
                                c.init_threshold, min_inliers=c.init_min_inliers,
-                               seed=self.cfg.seed)
+                               seed=self.seed)
         if fit is None:
             return None, 0
         R, t, inl = fit
@@ -229,7 +238,7 @@ class KeypointFrontend:
         from neslam.nets.homographies import inside_image
         from neslam.nets.keypoint_matching import project_keypoints
 
-        c = self.cfg.tracking
+        c = self.tracking
         if c.icp_keyframes <= 0 or c.icp_weight <= 0 or det.uv.shape[0] == 0:
             return []
         T_cw = pose_inverse(guess.float())
@@ -250,18 +259,18 @@ class KeypointFrontend:
         if self.refiner is None:
             return None
         self._keyframes_seen += 1
-        if (self._keyframes_seen - 1) % self.cfg.refine.every:
+        if (self._keyframes_seen - 1) % self.refine.every:
             return None
         from neslam.nets.keypoint_refiner import field_render_fn
 
         t0 = time.perf_counter()
-        o, r = self.cfg.output, self.cfg.render
-        render = field_render_fn(field, r.near, r.far, scale=self.cfg.refine.scale,
+        o, r = self.output, self.render
+        render = field_render_fn(field, r.near, r.far, scale=self.refine.scale,
                                  chunk=o.render_chunk, n_strat=o.render_strat,
                                  n_surface=o.render_surface,
-                                 prior_passes=self.cfg.refine.render_passes,
+                                 prior_passes=self.refine.render_passes,
                                  prior_from=((kf.depth, kf.pose, kf.intrinsics)
-                                             if self.cfg.refine.warped_prior else None))
+                                             if self.refine.warped_prior else None))
         stats = self.refiner.refine(kf.color, kf.depth, kf.pose.double().cpu(), kf.intrinsics,
                                     render)
         stats["frame"] = kf.index

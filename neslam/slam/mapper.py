@@ -197,11 +197,14 @@ class MappingStats:
 
 
 class Mapper:
-    """Optimises ``field`` on keyframe windows; ``cfg`` is the whole :class:`SLAMConfig`."""
+    """Optimises ``field`` on keyframe windows with a run's ``mapping`` and ``render`` config
+    sections; ``tracking`` gives bundle adjustment its pose loss. ``mapping_only`` runs map
+    at given poses and adjust none."""
 
-    def __init__(self, field, cfg, seed: int = 0):
+    def __init__(self, field, mapping, render, tracking, seed: int = 0,
+                 mapping_only: bool = False):
         self.field = field
-        self.cfg = cfg
+        self.mapping, self.render, self.tracking = mapping, render, tracking
         # pixel picks are drawn on the CPU, ray samples on the field's device
         self.gen_cpu = torch.Generator().manual_seed(seed)
         device = field.bounds.device
@@ -209,11 +212,16 @@ class Mapper:
         self.stats = MappingStats()
         self.refined: dict = {}  # {frame index: pose (4, 4)} the last call moved
         # mapping-only runs map at the ground-truth poses: nothing to adjust
-        self.ba = (WindowPoses(cfg.mapping.pose_lr)
-                   if cfg.mapping.pose_lr > 0 and not cfg.mapping_only else None)
+        self.ba = (WindowPoses(mapping.pose_lr)
+                   if mapping.pose_lr > 0 and not mapping_only else None)
+
+    @classmethod
+    def from_config(cls, field, cfg, seed: int = 0) -> Mapper:
+        """The mapper of a whole ``SLAMConfig`` (it keeps the sections it reads)."""
+        return cls(field, cfg.mapping, cfg.render, cfg.tracking, seed, cfg.mapping_only)
 
     def _optimizer(self) -> tuple[torch.optim.Adam, dict]:
-        f, m = self.field, self.cfg.mapping
+        f, m = self.field, self.mapping
         # grid_parameters("fine") is mid + fine; the stages need them as separate lr groups
         groups = {lvl: [f.grids[lvl].feat] for lvl in ("coarse", "mid", "fine", "color", "detail")
                   if lvl in f.grids}
@@ -232,12 +240,12 @@ class Mapper:
 
     def grow_bounds(self, points_w: torch.Tensor) -> bool:
         """Grow the grids to cover new observations (before building an optimiser)."""
-        return self.field.ensure_bounds(points_w, self.cfg.mapping.bounds_margin)
+        return self.field.ensure_bounds(points_w, self.mapping.bounds_margin)
 
     def rays_per_iter(self) -> int:
         """Rays drawn per iteration: the rendered ``n_pixels`` and the SDF-supervised
         ``sdf_rays``, which share a prefix (either may be the larger)."""
-        m = self.cfg.mapping
+        m = self.mapping
         return max(m.n_pixels, m.sdf_rays if m.sdf_weight > 0 else 0)
 
     def loss(self, rays: RayBatch, stage: str) -> tuple[torch.Tensor, dict]:
@@ -254,7 +262,7 @@ class Mapper:
         """Colour L1 and depth NLL of rays from pixels without depth (:func:`sample_window_holes`):
         the colour the sensor saw where it measured no depth, placed near the nearest measured
         depth with a wide S, so the map renders something there instead of empty space."""
-        r, m = self.cfg.render, self.cfg.mapping
+        r, m = self.render, self.mapping
         near = torch.full((len(holes),), r.near, device=holes.depth.device)
         t = sample_along_rays(near, torch.full_like(near, r.far), m.hole_strat, m.hole_surface,
                               prior_depth=holes.depth, prior_std=holes.std,
@@ -266,10 +274,11 @@ class Mapper:
         return color_l1(out["color"], holes.color), l_d
 
     def _loss(self, rays: RayBatch, stage: str, with_pose: bool = False,
-              holes: RayBatch | None = None):
+              holes: RayBatch | None = None, surface: RayBatch | None = None):
         """:meth:`loss`, and with ``with_pose`` (colour stage) the tracking loss of its
-        rendered rays (else None). ``holes``: colour-stage rays without depth."""
-        r, m = self.cfg.render, self.cfg.mapping
+        rendered rays (else None). ``holes``: colour-stage rays without depth; ``surface``:
+        colour-stage pixels whose colour is checked at their depth (``surface_color_*``)."""
+        r, m = self.render, self.mapping
         n_all = len(rays)
         sample_std = torch.clamp(rays.std, min=r.surface_std_min)
         near = torch.full((n_all,), r.near, device=rays.depth.device)
@@ -322,6 +331,14 @@ class Mapper:
                 l_hc, l_hd = self._hole_loss(holes)
                 loss = loss + m.color_weight * l_hc + m.hole_depth_weight * l_hd
                 parts.update(hole_color=l_hc, hole_depth=l_hd)
+            if surface is not None and len(surface):
+                # one decoded point per pixel, not a ray of samples: many more colour
+                # samples per iteration, and the geometry is only read
+                x = surface.origins + surface.dirs * surface.depth[:, None]
+                l_sc = color_l1(self.field.surface_color(x.detach(), m.surface_color_decoder),
+                                surface.color)
+                loss = loss + m.surface_color_weight * l_sc
+                parts["surface_color"] = l_sc
             if m.eikonal_weight > 0 and m.eikonal_points > 0:
                 k = min(m.eikonal_points, n)
                 # near-surface points: within the truncation band around the observed depth
@@ -335,7 +352,7 @@ class Mapper:
                 parts["eikonal"] = l_e
         l_pose = None
         if with_pose and stage == "color":
-            t_cfg = self.cfg.tracking
+            t_cfg = self.tracking
             l_pose, _ = pose_loss(out, rays_r.depth, rays_r.color, t_cfg.color_weight,
                                   t_cfg.min_valid_pixels)
         return loss, {k: float(v.detach()) for k, v in parts.items()}, l_pose
@@ -357,49 +374,55 @@ class Mapper:
         """
         if not final:
             return self._optimize(window, iters, on_iter, False, None, None)
-        m, cfg = self.cfg.mapping, self.cfg
+        m = self.mapping
         n = m.final_pixels or m.n_pixels
         # the batch sizes are read from the config in _loss: a scaled copy for this call
-        self.cfg = replace(cfg, mapping=replace(
+        self.mapping = replace(
             m, n_pixels=n, sdf_rays=max(m.sdf_rays * n // m.n_pixels, 1),
-            eikonal_points=m.eikonal_points * n // m.n_pixels, hole_rays=m.final_hole_rays))
+            eikonal_points=m.eikonal_points * n // m.n_pixels, hole_rays=m.final_hole_rays,
+            surface_color_points=m.surface_color_points * n // m.n_pixels)
         workers = self._split_workers(m.final_threads) if m.final_threads > 1 else None
         pool = ThreadPoolExecutor(len(workers)) if workers else None
         try:
             return self._optimize(window, iters, on_iter, True, workers, pool)
         finally:
-            self.cfg = cfg
+            self.mapping = m
             if pool is not None:
                 pool.shutdown()
 
     def _split_workers(self, k: int) -> list[Mapper]:
         """``k`` shallow copies of this mapper, each with a ``1 / k`` share of the batch sizes
         and its own generators (seeded from this one's), for :meth:`_split_grads`."""
-        m = self.cfg.mapping
-        cfg = replace(self.cfg, mapping=replace(
+        m = self.mapping
+        share = replace(
             m, n_pixels=max(m.n_pixels // k, 1), sdf_rays=m.sdf_rays // k,
-            eikonal_points=m.eikonal_points // k, hole_rays=m.hole_rays // k))
+            eikonal_points=m.eikonal_points // k, hole_rays=m.hole_rays // k,
+            surface_color_points=m.surface_color_points // k)
         seeds = torch.randint(2**62, (k, 2), generator=self.gen_cpu).tolist()
         workers = []
         for a, b in seeds:
             w = copy.copy(self)
-            w.cfg = cfg
+            w.mapping = share
             w.gen_cpu = torch.Generator().manual_seed(a)
             w.gen_dev = torch.Generator(device=self.gen_dev.device).manual_seed(b)
             workers.append(w)
         return workers
 
-    def _split_grads(self, workers: list[Mapper], pool, rays: RayBatch, holes, params: list):
+    def _split_grads(self, workers: list[Mapper], pool, rays: RayBatch, holes, params: list,
+                     surface: RayBatch | None = None):
         """The colour-stage loss of ``rays`` split in ``len(workers)`` parts, one per thread
         (the C kernels and torch ops release the GIL), and its gradients ``params``: means
         over the parts, summed in a fixed order so a seed gives the same map twice."""
         k = len(workers)
         per, per_h = len(rays) // k, (len(holes) // k if holes is not None else 0)
+        per_s = len(surface) // k if surface is not None else 0
 
         def work(j):
             h = holes.rows(slice(j * per_h, (j + 1) * per_h)) if holes is not None else None
+            sc = (surface.rows(slice(j * per_s, (j + 1) * per_s)) if surface is not None
+                  else None)
             loss, parts, _ = workers[j]._loss(rays.rows(slice(j * per, (j + 1) * per)),
-                                              "color", False, h)
+                                              "color", False, h, sc)
             if not torch.isfinite(loss):
                 return loss.detach(), parts, None
             return loss.detach(), parts, torch.autograd.grad(loss, params, allow_unused=True)
@@ -416,7 +439,7 @@ class Mapper:
         return loss, parts, grads
 
     def _optimize(self, window, iters, on_iter, final, workers, pool) -> dict:
-        m = self.cfg.mapping
+        m = self.mapping
         opt, lrs = self._optimizer()
         t0 = time.perf_counter()
         parts: dict = {}
@@ -444,11 +467,15 @@ class Mapper:
                                       m.current_ratio, self.ba.poses() if use_ba else None)
             holes = (sample_window_holes(window, m.hole_rays, m.hole_std, self.gen_cpu)
                      if stage == "color" and m.hole_rays > 0 else None)
+            surface = (sample_window_rays(window, m.surface_color_points, self.gen_cpu,
+                                          m.current_ratio)
+                       if stage == "color" and m.surface_color_points > 0 else None)
             if workers:
-                loss, parts, grads = self._split_grads(workers, pool, rays, holes, trained)
+                loss, parts, grads = self._split_grads(workers, pool, rays, holes, trained,
+                                                       surface)
                 l_pose = None
             else:
-                loss, parts, l_pose = self._loss(rays, stage, use_ba, holes)
+                loss, parts, l_pose = self._loss(rays, stage, use_ba, holes, surface)
             opt.zero_grad(set_to_none=True)
             if not torch.isfinite(loss) or (use_ba and not torch.isfinite(l_pose)):
                 # A non-finite batch would poison Adam's moments: skip it.

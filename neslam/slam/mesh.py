@@ -1,14 +1,19 @@
 """Mesh extraction: marching cubes on the fine SDF, colours from the colour decoder, culling.
 
-Culling keeps what a camera saw: a vertex survives if it projects inside at least one
-keyframe's image, in front of the camera, and not more than ``depth_tol`` behind the depth that
-keyframe measured there. Grid cells no ray reached decode to arbitrary SDF values and would
-otherwise leave floating surfaces. With ``free_space_tol`` > 0 a vertex that lies more than
-that in front of a keyframe's depth (space the camera saw through: a floater) goes too, and
-so do the connected pieces of fewer than ``min_component`` faces that culling leaves behind.
+Culling keeps what a camera saw: a vertex survives if it projects inside at least one tracked
+frame's image (keyframes, or every frame with ``mesh.cull_frames: all``, from their depth kept
+every :data:`CULL_STRIDE`-th pixel), in front of the camera, and not more than ``depth_tol``
+behind the depth that frame measured there. Grid cells no ray reached decode to arbitrary SDF
+values and would otherwise leave floating surfaces. With ``free_space_tol`` > 0 a vertex that
+lies more than that in front of a keyframe's depth (space the camera saw through: a floater)
+goes too, and so do the connected pieces of fewer than ``min_component`` faces that culling
+leaves behind; that test reads the keyframes only, so a frame that never was one stays a
+held-out check.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -18,6 +23,40 @@ from skimage.measure import marching_cubes
 from neslam.errors import ShapeError
 from neslam.geometry import depth_visibility
 from neslam.slam.threads import thread_map
+
+# the seen test allows depth_tol (10 cm) behind the depth: a pixel every 4th is plenty, and
+# a frame costs 1/16 of its depth map (9.6 KB at 320x240 in float16)
+CULL_STRIDE = 4
+
+
+@dataclass
+class CullView:
+    """A tracked frame as the seen test of culling reads it: camera-to-world ``pose (4, 4)``,
+    ``depth (h, w)`` (every :data:`CULL_STRIDE`-th pixel) and ``intrinsics`` of that size."""
+
+    pose: torch.Tensor
+    depth: torch.Tensor
+    intrinsics: object
+
+
+def cull_depth(depth: torch.Tensor) -> torch.Tensor:
+    """A frame's ``(H, W)`` depth as :class:`CullView` keeps it: ``(ceil(H / s), ceil(W / s))``
+    float16 on the CPU, ``s`` = :data:`CULL_STRIDE`."""
+    return depth[::CULL_STRIDE, ::CULL_STRIDE].to("cpu", torch.float16)
+
+
+def cull_views(state, intrinsics) -> list[CullView]:
+    """:class:`CullView` of every frame whose depth ``state.cull_depths`` kept (frame index ->
+    :func:`cull_depth`), at the pose ``state`` holds for it now (refined ones included);
+    ``intrinsics`` are the frames' own."""
+    views = []
+    for index, d in getattr(state, "cull_depths", {}).items():
+        p = state.position.get(index)
+        if p is None:
+            continue
+        views.append(CullView(state.poses[p].float(), d.float(),
+                              intrinsics.resize(d.shape[1], d.shape[0])))
+    return views
 
 
 def grid_axes(lo: np.ndarray, hi: np.ndarray, voxel: float) -> list[np.ndarray]:
@@ -87,10 +126,22 @@ def seen_lattice(axes: list[np.ndarray], voxel: float, keyframes, depth_tol: flo
 
 
 def keyframe_visibility(vertices: torch.Tensor, keyframes, depth_tol: float,
-                        free_space_tol: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+                        free_space_tol: float = 0.0,
+                        views=None) -> tuple[torch.Tensor, torch.Tensor]:
     """``(seen, floater)`` ``(V,)`` bool of vertices against the keyframes' depth
     (:func:`neslam.geometry.depth_visibility`); ``floater`` is all False when
-    ``free_space_tol`` is 0."""
+    ``free_space_tol`` is 0. With ``views`` (:class:`CullView`, or anything with ``pose``,
+    ``depth`` and ``intrinsics``) ``seen`` is tested against those instead."""
+    if views:
+        seen = _visibility(vertices, views, depth_tol, 0.0)[0]
+        if free_space_tol <= 0:
+            return seen, torch.zeros_like(seen)
+        return seen, _visibility(vertices, keyframes, depth_tol, free_space_tol)[1]
+    return _visibility(vertices, keyframes, depth_tol, free_space_tol)
+
+
+def _visibility(vertices: torch.Tensor, keyframes, depth_tol: float,
+                free_space_tol: float) -> tuple[torch.Tensor, torch.Tensor]:
     intr = keyframes[0].intrinsics
     if any(kf.intrinsics != intr for kf in keyframes):
         raise ShapeError("keyframes of one map must share their intrinsics")
@@ -118,7 +169,8 @@ def small_components(faces: np.ndarray, min_faces: int) -> np.ndarray:
 
 
 def observed_bounds(keyframes, margin: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """AABB of all keyframe depth points (every 4th pixel), grown by ``margin``."""
+    """AABB of the depth points (every 4th pixel) of ``keyframes`` (or views), grown by
+    ``margin``."""
     from neslam.geometry import depth_to_world_points
 
     lo, hi = None, None
@@ -141,8 +193,11 @@ def observed_bounds(keyframes, margin: float) -> tuple[np.ndarray, np.ndarray] |
 def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
                  depth_tol: float = 0.1, chunk: int = 65536, free_space_tol: float = 0.0,
                  min_component: int = 0, stats: dict | None = None,
-                 threads: int = 1) -> trimesh.Trimesh:
+                 threads: int = 1, views=None) -> trimesh.Trimesh:
     """Coloured, culled triangle mesh of the zero level set (world frame, metres).
+
+    ``views`` (:func:`cull_views`), when given, decide what was seen instead of the
+    keyframes; the floater test (``free_space_tol``) still reads the keyframes.
 
     Returns an empty mesh (no faces) when the SDF has no zero crossing in the seen space.
     ``stats``, when given, receives the face counts of each step (``marching_cubes``,
@@ -151,11 +206,11 @@ def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
     stats = {} if stats is None else stats
     device = field.bounds.device
     fb = field.bounds.cpu().numpy()
-    ob = observed_bounds(keyframes, 2 * voxel)
+    ob = observed_bounds(list(keyframes) + list(views or []), 2 * voxel)
     lo, hi = (fb[0], fb[1]) if ob is None else (np.maximum(ob[0], fb[0]), np.minimum(ob[1], fb[1]))
     if np.any(hi - lo < 2 * voxel):
         return trimesh.Trimesh()
-    mask = (seen_lattice(grid_axes(lo, hi, voxel), voxel, keyframes, depth_tol)
+    mask = (seen_lattice(grid_axes(lo, hi, voxel), voxel, views or keyframes, depth_tol)
             if cull and keyframes else None)
     vol = sdf_volume(field, lo, hi, voxel, chunk, device, threads, mask)
     if not (vol.min() < 0 < vol.max()):
@@ -165,7 +220,7 @@ def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
     stats["marching_cubes"] = int(len(faces))
     v = torch.from_numpy(verts.astype(np.float32)).to(device)
     if cull and keyframes:
-        seen, bad = keyframe_visibility(v, keyframes, depth_tol, free_space_tol)
+        seen, bad = keyframe_visibility(v, keyframes, depth_tol, free_space_tol, views)
         seen, bad = seen.cpu().numpy(), bad.cpu().numpy()
         unseen = ~seen[faces].all(axis=1)
         floating = bad[faces].any(axis=1) & ~unseen
@@ -190,12 +245,15 @@ def extract_mesh(field, keyframes, voxel: float = 0.04, cull: bool = True,
 
 
 def mesh_from_config(field, keyframes, cfg, voxel: float | None = None,
-                     stats: dict | None = None) -> trimesh.Trimesh:
+                     stats: dict | None = None, state=None) -> trimesh.Trimesh:
     """:func:`extract_mesh` with a run's ``SLAMConfig`` settings (``mesh.*``, the finish's
-    threads); ``voxel`` overrides ``mesh.voxel``."""
+    threads); ``voxel`` overrides ``mesh.voxel``. ``state`` (the run's ``RunState``) gives the
+    views of ``mesh.cull_frames: all``."""
     from neslam.slam.threads import thread_count
 
     m = cfg.mesh
+    views = (cull_views(state, keyframes[0].intrinsics)
+             if m.cull_frames == "all" and state is not None and keyframes else None)
     return extract_mesh(field, keyframes, m.voxel if voxel is None else voxel, m.cull,
                         m.depth_tol, m.chunk, m.free_space_tol, m.min_component, stats,
-                        threads=thread_count(cfg.output.threads))
+                        threads=thread_count(cfg.output.threads), views=views)

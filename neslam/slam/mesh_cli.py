@@ -27,7 +27,7 @@ def main(args: argparse.Namespace) -> int:
     if not 1e-3 <= voxel <= 10:
         raise ConfigError("voxel", f"must be in [0.001, 10] metres, got {voxel}")
     out = Path(args.out) if args.out else run.root / f"mesh_{voxel:.3f}.ply"
-    mesh = mesh_from_config(run.field, run.state.keyframes, run.cfg, voxel)
+    mesh = mesh_from_config(run.field, run.state.keyframes, run.cfg, voxel, state=run.state)
     atomic_write_bytes(out, mesh.export(file_type="ply"))
     print(f"{out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces (voxel {voxel} m)")
     return 0

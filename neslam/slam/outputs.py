@@ -14,8 +14,8 @@ Layout of ``OUT``::
     mesh_views/        view_XX.png: the mesh from an overview and a few camera poses
     renders/           frame_XXXXX_{color,depth,std}.png: the map rendered without any depth
                        prior at a few frames (every output.render_step-th pixel)
-    priors/            XXXXXX_{depth,std,depth16}.png: the depth prior (D, S) of those
-                       frames (raw depth + sensor S, or the completion net's output)
+    priors/            XXXXXX_{depth,std,depth16}.png: the depth prior (D, S) mapping used
+                       at as many keyframes (raw depth + sensor S, or the completion net's)
     metrics.json       when ground truth exists (see :func:`compute_metrics`)
     report.html        one offline page of all of it (neslam.slam.report); plots/ its PNGs
     log.txt            the command, machine, package versions and config, then every note
@@ -108,7 +108,7 @@ class RunFolder:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.renders = self.root / "renders"
-        self.priors = self.root / "priors"  # the depth prior (D, S) of the rendered frames
+        self.priors = self.root / "priors"  # the depth prior (D, S) of some keyframes
         self._traj = None  # trajectory.txt open for appending during the frame loop
 
     @property
@@ -292,6 +292,13 @@ def reconstruction_metrics(gt_mesh_path, mesh, poses, intrinsics, seed: int = 0)
 
 
 # --- end of a run ----------------------------------------------------------------------------
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far, MiB (Linux reports KiB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def process_seconds() -> float | None:
     """Seconds since this process started (Linux ``/proc``; None elsewhere): its imports and
     start-up included, which no timer inside the run can see."""
@@ -330,15 +337,15 @@ def frame_intrinsics(dataset):
     return intr if intr is not None else dataset[0].intrinsics
 
 
-def map_metrics(slam, dataset, mesh) -> dict:
+def map_metrics(rec, dataset, mesh) -> dict:
     """The honest map figures (:mod:`neslam.slam.map_eval`) at ``output.eval_views`` poses
     spread over the run."""
     from neslam.slam.map_eval import MapEvaluator, eval_indices
 
-    cfg, st = slam.cfg, slam.state
+    cfg, st = rec.cfg, rec.state
     o, r = cfg.output, cfg.render
     pos_of = {idx: k for k, idx in enumerate(st.indices)}
-    ev = MapEvaluator(slam.field, mesh, r.near, r.far, o.eval_step, o.eval_strat,
+    ev = MapEvaluator(rec.field, mesh, r.near, r.far, o.eval_step, o.eval_strat,
                       o.eval_surface, o.eval_passes, o.render_chunk)
     views = eval_indices(st.indices, o.eval_views)
     clean = True  # every evaluated frame has clean (synthetic) depth
@@ -385,39 +392,46 @@ def render_unguided(field, T_wc, intrinsics, cfg) -> dict:
                         n_surface=o.render_surface, prior_passes=o.eval_passes)
 
 
-def render_frames(slam, dataset) -> dict:
-    """The ``output.n_renders`` frames: the map rendered alone into ``renders/`` and the
-    frame's depth prior into ``priors/`` (every ``output.render_step``-th pixel), and the
-    ``*_guided`` figures of renders whose samples follow that prior (every
-    ``output.eval_step``-th pixel; how well the map fits the depth it was given, not a map
-    figure)."""
+def render_frames(rec, out, dataset) -> dict:
+    """``output.n_renders`` frames each: the map rendered alone into ``renders/`` at frames
+    mapping never used (every ``output.render_step``-th pixel), and at keyframes their
+    depth prior into ``priors/`` with the ``*_guided`` figures of renders whose samples follow
+    that prior (every ``output.eval_step``-th pixel; how well the map fits the depth it was
+    given, not a map figure). The priors are the ones mapping used (:meth:`RunRecord.priors`),
+    not computed again."""
     import torch
 
     from neslam.render import render_image
 
-    cfg, st, out = slam.cfg, slam.state, slam.out
+    cfg, st = rec.cfg, rec.state
     o, r = cfg.output, cfg.render
-    kf_idx = {kf.index for kf in st.keyframes}
-    pos_of = {idx: k for k, idx in enumerate(st.indices)}
-    frames = render_indices(st.indices, kf_idx, o.n_renders)
+    priors = rec.priors()
+    frames = render_indices(st.indices, set(priors), o.n_renders)
+    guided = render_indices(sorted(priors), set(), o.n_renders)
     s = o.eval_step
     c = s // 2
 
     def render(i):  # in a worker thread
         frame = dataset[i]
-        T = st.poses[pos_of[i]].float()
-        img = render_unguided(slam.field, T, frame.intrinsics.subsample(o.render_step), cfg)
-        D, S = (torch.as_tensor(v).float() for v in slam.depth_prior(frame))
-        g = render_image(slam.field, T, frame.intrinsics.subsample(s), r.near, r.far,
+        T = torch.as_tensor(rec.pose_of(i)).float()
+        return frame, render_unguided(rec.field, T, frame.intrinsics.subsample(o.render_step),
+                                      cfg)
+
+    def render_guided(i):
+        frame = dataset[i]
+        D, S = (v.float() for v in priors[i])
+        T = torch.as_tensor(rec.pose_of(i)).float()
+        g = render_image(rec.field, T, frame.intrinsics.subsample(s), r.near, r.far,
                          chunk=o.render_chunk, prior_depth=D[c::s, c::s],
                          prior_std=torch.clamp(S[c::s, c::s], min=r.surface_std_min),
                          n_strat=o.render_strat, n_surface=o.render_surface)
-        return frame, img, D, S, g
+        return frame, D, S, g
 
-    renders = []
-    for i, (frame, img, D, S, g) in zip(frames, thread_map(render, frames, o.threads)):
+    for i, (_, img) in zip(frames, thread_map(render, frames, o.threads)):
         out.write_render(i, *(img[k].cpu().numpy() for k in ("color", "depth", "std")),
                          max_depth=r.far)
+    renders = []
+    for i, (frame, D, S, g) in zip(guided, thread_map(render_guided, guided, o.threads)):
         out.write_prior(i, D.cpu().numpy(), S.cpu().numpy(), max_depth=r.far)
         ref = frame.depth_clean if frame.depth_clean is not None else frame.depth
         renders.append({"color": g["color"].cpu().numpy(), "depth": g["depth"].cpu().numpy(),
@@ -426,7 +440,7 @@ def render_frames(slam, dataset) -> dict:
     if not renders:
         return {}
     m = image_metrics(renders)
-    res = {"guided_frames": frames}
+    res = {"guided_frames": guided}
     if "depth_l1_cm" in m:
         res["depth_l1_guided_cm"] = m["depth_l1_cm"]
     if "psnr_db" in m:
@@ -458,50 +472,50 @@ def mesh_view_poses(poses: list, mesh, n: int) -> list[np.ndarray]:
     return views[:n]
 
 
-def _run_record(slam, dataset, status: str) -> dict:
+def _run_record(rec, dataset, status: str) -> dict:
     """What every metrics.json holds, finished or not: status, dataset, tracking failures,
     keyframes and skipped or handed-over mapping turns."""
-    st = slam.state
+    st = rec.state
     return {"status": status, "dataset": str(getattr(dataset, "root", "")),
-            "kind": slam.cfg.dataset, "errors": {},
+            "kind": rec.cfg.dataset, "errors": {},
             "tracking": {"failures": len(st.failures),
                          "failed_frames": [[i, r] for i, r in st.failures]},
             "mapping": {"keyframes": len(st.keyframes), "skipped_frames": st.skipped_mapping,
                         "handed_over": [list(h) for h in st.handed_over]}}
 
 
-def _add_trajectory_metrics(metrics: dict, slam, dataset, gt: np.ndarray) -> np.ndarray:
+def _add_trajectory_metrics(metrics: dict, rec, dataset, gt: np.ndarray) -> np.ndarray:
     """``metrics["trajectory"]`` of the poses so far against GT (where >= 3 frames have GT);
     returns the frames' has-GT mask."""
-    import torch
-
-    st = slam.state
+    st = rec.state
     have_gt = np.isfinite(gt.reshape(len(gt), -1)).all(1)
     if have_gt.sum() >= 3 and len(st.poses) >= 3:
         try:
             metrics["trajectory"] = trajectory_metrics(
-                dataset.timestamps(), gt, np.asarray(st.stamps), torch.stack(st.poses).numpy(),
+                dataset.timestamps(), gt, rec.stamps, rec.poses,
                 rpe_delta=min(30, len(st.poses) - 1))
         except Exception as e:  # noqa: BLE001
             metrics["errors"]["trajectory"] = f"{type(e).__name__}: {e}"
     return have_gt
 
 
-def stopped_metrics(slam, dataset, gt: np.ndarray, wall: float, status: str,
+def stopped_metrics(rec, dataset, gt: np.ndarray, status: str,
                     error: BaseException) -> dict:
-    """metrics.json of a run that stopped early: what ran (its trajectory against GT, the
-    tracking record, the timings); the map figures need the finish (``--resume``)."""
-    metrics = _run_record(slam, dataset, status)
+    """metrics.json of a run that stopped early (its :class:`RunRecord` ``rec``): what ran
+    (its trajectory against GT, the tracking record, the timings); the map figures need the
+    finish (``--resume``)."""
+    metrics = _run_record(rec, dataset, status)
     metrics.update(error=f"{type(error).__name__}: {error}",
-                   frames_done=len(slam.state.poses), frames=len(dataset))
-    _add_trajectory_metrics(metrics, slam, dataset, gt)
-    if getattr(slam, "mapper", None) is not None:
-        metrics["timing"] = slam.timings(wall)
+                   frames_done=len(rec.state.poses), frames=len(dataset))
+    _add_trajectory_metrics(metrics, rec, dataset, gt)
+    if rec.timing:
+        metrics["timing"] = dict(rec.timing)
     return metrics
 
 
-def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
-    """Mesh, renders and metrics of a finished :class:`~neslam.slam.system.NeSLAM` run.
+def finish_run(rec, out: RunFolder, dataset, gt: np.ndarray) -> dict:
+    """Mesh, renders and metrics of a finished run, from its :class:`RunRecord` ``rec``, into
+    its run folder ``out``; returns the metrics (also put in ``rec.metrics``).
 
     Each part is guarded on its own: a failed mesh or metric is recorded in metrics.json
     (``errors``) and the others are still written, so a run always leaves a complete folder.
@@ -511,38 +525,24 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
     from neslam.slam.map_eval import mesh_floaters
     from neslam.slam.mesh import mesh_from_config
 
-    cfg, st, out = slam.cfg, slam.state, slam.out
+    cfg, st = rec.cfg, rec.state
     t0 = time.perf_counter()
     parts: dict = {}  # seconds of each part of the finish
-    metrics = _run_record(slam, dataset, "finished")
+    metrics = _run_record(rec, dataset, "finished")
     metrics["mapping_only"] = cfg.mapping_only
     metrics["tracking"].update(
         lr=cfg.tracking.lr,  # random pixels; keypoints at lr x keypoint_lr_scale
         keypoint_lr_scale=cfg.tracking.keypoint_lr_scale, selector=cfg.tracking.selector,
         motion_prior=cfg.tracking.motion_prior)
-    if getattr(slam, "odometry", None) is not None:
-        metrics["tracking"]["odometry_failed_frames"] = list(slam.odometry.failures)
-        metrics["tracking"]["odometry_s"] = slam.odometry.seconds
-    if getattr(slam, "keypoints", None) is not None:
-        metrics["tracking"]["keypoints"] = slam.keypoints.summary()
+    metrics["tracking"].update(rec.tracking)
     metrics["mapping"].update(window=cfg.mapping.window, prior_online_updates=st.prior_updates,
-                              final_iters=getattr(slam, "_final_mapping_iters", 0))
-    ms = getattr(getattr(slam, "mapper", None), "stats", None)
-    if ms is not None:
-        metrics["mapping"].update(rolled_back_calls=ms.rolled_back,
-                                  skipped_nonfinite_iters=ms.skipped_nonfinite)
-    ba = getattr(getattr(slam, "mapper", None), "ba", None)
-    if ba is not None:
-        n = max(ba.updates, 1)
-        metrics["mapping"]["bundle_adjustment"] = {
-            "pose_lr": ba.lr, "pose_updates": ba.updates,
-            "mean_shift_cm": 100 * ba.shift_m / n, "mean_shift_deg": ba.shift_deg / n}
+                              **rec.mapping)
     mesh = trimesh.Trimesh()
-    if cfg.output.mesh and slam.field is not None:
+    if cfg.output.mesh and rec.field is not None:
         stats: dict = {}
         with _timed(parts, "mesh"):
             try:
-                mesh = mesh_from_config(slam.field, st.keyframes, cfg, stats=stats)
+                mesh = mesh_from_config(rec.field, st.keyframes, cfg, stats=stats, state=st)
             except Exception as e:  # noqa: BLE001 - recorded, the rest of the outputs still matter
                 metrics["errors"]["mesh"] = f"{type(e).__name__}: {e}"
         out.write_mesh(mesh)
@@ -559,19 +559,19 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
                 except Exception as e:  # noqa: BLE001
                     metrics["errors"]["mesh_views"] = f"{type(e).__name__}: {e}"
 
-    if slam.field is not None and st.poses:
+    if rec.field is not None and st.poses:
         with _timed(parts, "map_metrics"):
             try:
-                metrics["image"] = map_metrics(slam, dataset, mesh)
+                metrics["image"] = map_metrics(rec, dataset, mesh)
             except Exception as e:  # noqa: BLE001
                 metrics["errors"]["image"] = f"{type(e).__name__}: {e}"
         with _timed(parts, "renders"):
             try:
-                metrics.setdefault("image", {}).update(render_frames(slam, dataset))
+                metrics.setdefault("image", {}).update(render_frames(rec, out, dataset))
             except Exception as e:  # noqa: BLE001
                 metrics["errors"]["renders"] = f"{type(e).__name__}: {e}"
 
-    have_gt = _add_trajectory_metrics(metrics, slam, dataset, gt)
+    have_gt = _add_trajectory_metrics(metrics, rec, dataset, gt)
     gt_mesh = Path(getattr(dataset, "root", "")) / "mesh.ply"
     if gt_mesh.is_file() and len(mesh.faces) and have_gt.any():
         with _timed(parts, "reconstruction"):
@@ -581,22 +581,23 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
                     gt_mesh, mesh, poses, dataset.intrinsics, seed=cfg.seed)
             except Exception as e:  # noqa: BLE001
                 metrics["errors"]["reconstruction"] = f"{type(e).__name__}: {e}"
-    kp = getattr(slam, "keypoints", None)
-    if kp is not None and kp.refinements:
+    if rec.keypoint_net is not None:
         # the detector as refinement left it: reusable with KeypointNet.load
         try:
-            kp.net.save(out.root / "keypoint_net_refined.pt", half=False,
-                        meta={"refined_on": str(getattr(dataset, "root", "")),
-                              "refinements": len(kp.refinements)})
+            rec.keypoint_net.save(out.root / "keypoint_net_refined.pt", half=False,
+                                  meta={"refined_on": str(getattr(dataset, "root", "")),
+                                        "refinements": rec.keypoint_refinements})
         except Exception as e:  # noqa: BLE001
             metrics["errors"]["keypoint_net"] = f"{type(e).__name__}: {e}"
-    if getattr(slam, "_resumed_at", None) is not None:
-        metrics["resumed_at"] = slam._resumed_at  # the timings are of the resumed part
-    metrics["timing"] = slam.timings(wall)
+    if rec.resumed_at is not None:
+        metrics["resumed_at"] = rec.resumed_at  # the timings are of the resumed part
+    metrics["timing"] = dict(rec.timing)
+    # the finish's own peak (mesh, renders) counts: the loop's record was taken before it
+    metrics["timing"]["peak_rss_mb"] = max(rec.timing.get("peak_rss_mb", 0.0), peak_rss_mb())
     metrics["timing"]["finish_threads"] = thread_count(cfg.output.threads)
     metrics["timing"]["finish_s"] = time.perf_counter() - t0
     metrics["timing"]["finish_parts_s"] = parts
-    begin = getattr(slam, "_t_begin", None)
+    begin = rec.started
     if begin is not None:
         # set-up, frame loop and this finish: what a user waits for, less the imports
         run_s = time.perf_counter() - begin
@@ -608,6 +609,7 @@ def finish_run(slam, dataset, gt: np.ndarray, wall: float) -> dict:
         # of `neslam run` waits for
         metrics["timing"]["process_s"] = proc
         metrics["timing"]["process_s_per_frame"] = proc / max(len(st.poses), 1)
+    rec.metrics = metrics
     out.write_metrics(metrics)
     if cfg.output.report:
         from neslam.slam.report import write_report

@@ -150,5 +150,10 @@ class RandomPixelSelector:
         self.edge = edge
 
     def __call__(self, frame: RGBDFrame, n: int) -> torch.Tensor:
+        return self.for_frame(frame)(n)
+
+    def for_frame(self, frame: RGBDFrame):
+        """``select(n) -> uv (n, 2)`` for ``frame``, its valid pixels found once: the
+        tracker draws pixels on every iteration."""
         valid = clean_depth(frame.depth) > 0
-        return sample_pixels(valid, n, self.generator, self.edge)
+        return lambda n: sample_pixels(valid, n, self.generator, self.edge)

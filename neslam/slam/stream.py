@@ -172,7 +172,8 @@ class SLAM:
         from neslam.slam.mesh import mesh_from_config
 
         self._settled()
-        return mesh_from_config(self.engine.field, self.engine.state.keyframes, self.cfg, voxel)
+        st = self.engine.state
+        return mesh_from_config(self.engine.field, st.keyframes, self.cfg, voxel, state=st)
 
     def render(self, pose, step: int = 1) -> dict:
         """Colour ``(H, W, 3)``, depth and uncertainty ``(H, W)`` (numpy) of the map alone,

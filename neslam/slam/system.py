@@ -22,7 +22,6 @@ import logging
 import math
 import os
 import queue
-import resource
 import signal
 import socket
 import sys
@@ -48,12 +47,13 @@ from neslam.geometry import orthonormalize
 from neslam.logs import environment, progress_bar, run_log
 from neslam.slam.checkpoint import restore
 from neslam.slam.config import SLAMConfig
+from neslam.slam.frontend import TrackingFrontEnd
 from neslam.slam.keyframes import Keyframe, frame_points, is_keyframe, select_window
 from neslam.slam.mapper import Mapper
-from neslam.slam.motion import GAP_RATIO, constant_velocity, interval_ratio
-from neslam.slam.outputs import RUN_FILE, RunFolder, prepare_folder
+from neslam.slam.mesh import cull_depth
+from neslam.slam.outputs import RUN_FILE, RunFolder, peak_rss_mb, prepare_folder
 from neslam.slam.priors import DepthPrior, PixelSelector, RandomPixelSelector, prior_from_config
-from neslam.slam.tracker import Tracker, TrackTarget
+from neslam.slam.record import RunRecord
 
 log = logging.getLogger("neslam.slam")
 
@@ -168,6 +168,8 @@ class RunState:
     # parallel mode: frame index -> the (mapping frame, iterations done) key of the map it
     # was tracked against
     track_map: dict = field(default_factory=dict)
+    # frame index -> its depth prior every CULL_STRIDE-th pixel (mesh.cull_frames: all)
+    cull_depths: dict = field(default_factory=dict)
 
 
 class NeSLAM:
@@ -194,8 +196,7 @@ class NeSLAM:
         self.pixel_selector = pixel_selector or RandomPixelSelector(cfg.seed, cfg.tracking.edge)
         self.field = None
         self.out: RunFolder | None = None
-        self.keypoints = None  # KeypointFrontend in keypoint-tracking mode
-        self.odometry = None  # OdometryPrior with tracking.motion_prior=odometry
+        self.front: TrackingFrontEnd | None = None  # made for each run (_init_run_state)
         self.stage_s: dict[str, float] = {}  # seconds per stage of the frame loop
         self._stop_signal: str | None = None  # set by Ctrl-C / SIGTERM during run()
         self._worker_error: list = []
@@ -318,42 +319,11 @@ class NeSLAM:
                 self.state.mapped += 1
             self._cond.notify_all()
 
-    def _track(self, frame: RGBDFrame, kf: Keyframe, guess: torch.Tensor,
-               det=None, odometry_ok: bool = False) -> torch.Tensor:
-        fld = self._track_field if self.cfg.mode == "parallel" else self.field
-        guess = guess.to(self.device)  # the trajectory is kept on the CPU
-        K = frame.intrinsics.matrix_tensor(self.device)
-        kps = icp = None
-        refs: list = []
-        if det is not None:
-            # a dense-odometry guess beats the keypoint fit where it succeeded (per frame on
-            # GT-pose maps of tum_fr1_rpy_200: 0.32 cm / 0.39 deg from GT against 0.48 / 0.45)
-            if self.cfg.tracking.init_from_keypoints and not odometry_ok:
-                init, n_inl = self.keypoints.initial_guess(det, guess, K)
-                if init is not None:
-                    guess = init
-                else:
-                    self.keypoints.init_failures.append(frame.index)
-                    self._note(f"frame {frame.index}: keypoint initialisation failed ({n_inl} "
-                               f"matches); motion-model guess used")
-            kps, icp = self.keypoints.target_parts(det, frame.index)
-            if kps is None:
-                self._note(f"frame {frame.index}: {det.track_uv.shape[0]} keypoints with depth "
-                           f"(< {self.cfg.tracking.min_keypoints}); random pixels used")
-            refs = self.keypoints.reference_terms(det, guess, K, frame.width, frame.height)
-        target = TrackTarget(kf.color, kf.depth, kf.std, K, kps, icp, tuple(refs))
-        res = self.tracker.track(fld, target, guess.float(),
-                                 lambda n: self.pixel_selector(frame, n))
-        if not res.ok:
-            self.state.failures.append((frame.index, res.reason))
-            self._note(f"frame {frame.index}: tracking failed ({res.reason}, loss "
-                       f"{res.loss_init:.4g} -> {res.loss_final:.4g}); motion model used")
-        return orthonormalize(res.pose.double())
-
     # --- the run -----------------------------------------------------------------------------
     def run(self, dataset: RGBDDataset, out_dir: str | Path, overwrite: bool = False,
-            resume: bool = False) -> dict:
-        """Run over ``dataset`` into the run folder ``out_dir`` and return the metrics.
+            resume: bool = False) -> RunRecord:
+        """Run over ``dataset`` into the run folder ``out_dir``; returns its
+        :class:`~neslam.slam.record.RunRecord` (indexing it reads the metrics).
 
         A non-empty ``out_dir`` is refused unless ``overwrite`` (clears it first) or
         ``resume`` (continues the stopped run there from its checkpoint; the configuration
@@ -386,6 +356,7 @@ class NeSLAM:
             self.out.write_config(cfg)
         self._init_run_state()
         start = restore(self, ckpt) if ckpt is not None else 0
+        self.front.bind(self._note, self._stage)  # a restored one comes without them
         self._resumed_at = start if resume else None
         self._next_frame, self._at_boundary = start, True
         self.out.begin_trajectory(self.state.stamps, self._pose_array())
@@ -405,7 +376,7 @@ class NeSLAM:
                 *environment(), f"device: {self.cfg.device}, mode: {self.cfg.mode}",
                 "config:", *("  " + x for x in config_to_yaml(self.cfg).splitlines())]
 
-    def _run_frames(self, dataset: RGBDDataset, gt: np.ndarray, start: int) -> dict:
+    def _run_frames(self, dataset: RGBDDataset, gt: np.ndarray, start: int) -> RunRecord:
         t_start = time.perf_counter()
         cpu_start = time.process_time()  # every thread's CPU time: the cores the loop used
         try:
@@ -449,17 +420,8 @@ class NeSLAM:
         self._applied: set[int] = set()  # jobs whose refined poses were taken up
         self._worker_error: list = []
         self._last_checkpoint = time.perf_counter()
-        self.tracker = Tracker(cfg, cfg.tracking.lr, cfg.seed, self.device)
-        if cfg.tracking.selector == "keypoints" and not cfg.mapping_only:
-            from neslam.slam.keypoint_tracking import KeypointFrontend
-
-            self.keypoints = KeypointFrontend(cfg, self.device)
-        if cfg.tracking.motion_prior == "odometry" and not cfg.mapping_only:
-            from neslam.slam.motion_prior import OdometryPrior
-
-            self.odometry = OdometryPrior(cfg.tracking.max_translation,
-                                          cfg.tracking.max_rotation_deg,
-                                          cfg.tracking.odometry_points)
+        self.front = TrackingFrontEnd.from_config(cfg, self.device, self.pixel_selector,
+                                                  self._note, self._stage)
 
     def _load_resume(self, out_dir: Path, dataset: RGBDDataset) -> dict:
         """The checkpoint of a stopped run in ``out_dir``, checked against ``dataset``; the
@@ -556,7 +518,7 @@ class NeSLAM:
             self._take_up_refined(None)
             self._apply_refined()
             self._write_trajectory()
-            metrics = stopped_metrics(self, dataset, gt, wall, status, error)
+            metrics = stopped_metrics(self.record(wall), dataset, gt, status, error)
             self.out.write_metrics(metrics)
             self.out.write_status(status=status, error=f"{type(error).__name__}: {error}",
                                   frames_done=len(self.state.poses),
@@ -669,54 +631,46 @@ class NeSLAM:
             return
         with self._stage("prior"):
             kf = self._prepare(frame, pose)
-        with self._stage("detection"):
-            det = self.keypoints.detect(kf.color, kf.depth) if self.keypoints else None
+        front = self.front
+        det = front.detect(kf)
         if not st.poses and self.field is None:
             self.field = self._make_field(frame_points(kf, 4096, self._gen_kf), kf.pose)
-            self.mapper = Mapper(self.field, cfg, cfg.seed)
+            self.mapper = Mapper.from_config(self.field, cfg, cfg.seed)
             self._track_field = self.field
         elif st.poses and not cfg.mapping_only:
-            ratio = interval_ratio([*st.stamps[-2:], float(frame.timestamp)])
-            guess = constant_velocity(st.poses[-1], st.poses[-2] if len(st.poses) > 1
-                                      else None, ratio)
-            ok = False
-            if self.odometry is not None:
-                with self._stage("odometry"):
-                    # after dropped frames the motion is larger than OpenCV's odometry takes
-                    # in one step: it starts from the guess (per-step error 0.99 -> 0.57 cm
-                    # on the gaps of tum_fr1_rpy_200 with every 10th frame removed)
-                    guess, ok = self.odometry.guess(frame, guess, predict=ratio >= GAP_RATIO)
-                if not ok:  # the previous frame is always remembered here
-                    self._note(f"frame {frame.index}: RGB-D odometry failed or jumped; "
-                               f"constant-velocity guess used")
+            guess, odometry_ok = front.guess(frame, st.poses, st.stamps)
             if st.mapped == 0:
                 pose = guess  # nothing mapped yet: nothing to track against
             else:
-                with self._stage("tracking"):
-                    pose = self._track(frame, kf, guess, det, ok)
+                fld = self._track_field if cfg.mode == "parallel" else self.field
+                pose, res = front.track(fld, frame, kf, guess, det, odometry_ok)
+                if not res.ok:
+                    st.failures.append((frame.index, res.reason))
             kf.pose = pose.to(self.device).float()
-        if det is not None:
-            self.keypoints.remember(det, kf.pose, frame.index)
-        if self.odometry is not None:
-            self.odometry.remember(frame, pose)
-        st.stamps.append(float(frame.timestamp))
-        st.position[frame.index] = len(st.poses)
-        st.poses.append(pose.double().cpu())
-        st.indices.append(i)
-        if self.out is not None:
-            self.out.append_pose(st.stamps[-1], st.poses[-1].numpy())
+        front.remember(frame, det, kf.pose, pose)
+        self._record(i, kf, pose)
         n_kf = len(st.keyframes)
         self._schedule(kf, jobs)
         if len(st.keyframes) > n_kf:
             # in the tracking thread: the nets updated here are the ones it uses
             fld = self._track_field if cfg.mode == "parallel" else self.field
-            if self.keypoints is not None:
-                self.keypoints.remember_keyframe(det, kf.pose, frame.index)
-                with self._stage("refinement"):
-                    self.keypoints.maybe_refine(kf, fld)
+            front.keyframe(det, kf, fld)
             if getattr(self.depth_prior, "online", False):
                 with self._stage("prior_online"):
                     self._update_prior(frame, kf, fld)
+
+    def _record(self, i: int, kf: Keyframe, pose: torch.Tensor) -> None:
+        """Frame ``i`` (prepared as ``kf``) and its tracked ``pose`` into the run state and
+        the run folder."""
+        cfg, st = self.cfg, self.state
+        st.stamps.append(kf.timestamp)
+        st.position[kf.index] = len(st.poses)
+        st.poses.append(pose.double().cpu())
+        st.indices.append(i)
+        if cfg.mesh.cull and cfg.mesh.cull_frames == "all":
+            st.cull_depths[kf.index] = cull_depth(kf.depth)
+        if self.out is not None:
+            self.out.append_pose(st.stamps[-1], st.poses[-1].numpy())
 
     def _apply_refined(self) -> None:
         """Hand the mapper's refined keyframe poses to the trajectory and to what tracking
@@ -747,10 +701,8 @@ class NeSLAM:
                 if st.indices[q] in kf_index:
                     break
                 st.poses[q] = moved[st.indices[q]] = orthonormalize(C @ st.poses[q])
-        if self.keypoints is not None:
-            self.keypoints.move_frames(moved)
-        if self.odometry is not None:
-            self.odometry.move_frames(moved)
+        if self.front is not None:
+            self.front.move_frames(moved)
 
     def _frame_pose(self, frame: RGBDFrame, gt: np.ndarray, i: int) -> torch.Tensor | None:
         if self.cfg.mapping_only:
@@ -894,21 +846,47 @@ class NeSLAM:
         if st.poses:
             self.out.write_trajectory(np.asarray(st.stamps), torch.stack(st.poses).numpy())
 
-    def _finish(self, dataset: RGBDDataset, gt: np.ndarray, wall: float) -> dict:
+    def _finish(self, dataset: RGBDDataset, gt: np.ndarray, wall: float) -> RunRecord:
         from neslam.slam.outputs import finish_run
 
-        return finish_run(self, dataset, gt, wall)
+        rec = self.record(wall)
+        finish_run(rec, self.out, dataset, gt)
+        return rec
+
+    def record(self, wall: float) -> RunRecord:
+        """The :class:`RunRecord` of the run so far (``wall``: the frame loop's seconds)."""
+        mapping: dict = {"final_iters": getattr(self, "_final_mapping_iters", 0)}
+        mapper = getattr(self, "mapper", None)
+        if mapper is not None:
+            mapping.update(rolled_back_calls=mapper.stats.rolled_back,
+                           skipped_nonfinite_iters=mapper.stats.skipped_nonfinite)
+            ba = mapper.ba
+            if ba is not None:
+                n = max(ba.updates, 1)
+                mapping["bundle_adjustment"] = {
+                    "pose_lr": ba.lr, "pose_updates": ba.updates,
+                    "mean_shift_cm": 100 * ba.shift_m / n, "mean_shift_deg": ba.shift_deg / n}
+        kp = self.front.keypoints if self.front is not None else None
+        refined = kp is not None and bool(kp.refinements)
+        return RunRecord(
+            cfg=self.cfg, state=self.state, field=self.field,
+            tracking=self.front.summary() if self.front is not None else {},
+            mapping=mapping, timing=self.timings(wall) if mapper is not None else {},
+            keypoint_net=kp.net if refined else None,
+            keypoint_refinements=len(kp.refinements) if refined else 0,
+            resumed_at=getattr(self, "_resumed_at", None),
+            started=getattr(self, "_t_begin", None))
 
     def timings(self, wall: float) -> dict:
         st = self.state
         n = max(len(st.poses), 1)
-        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        peak_mb = peak_rss_mb()
         out = {
             "frames": len(st.poses),
             "wall_s": wall,
             "s_per_frame": wall / n,
-            "tracking_ms_per_iter": self.tracker.ms_per_iter,
-            "tracking_s_per_frame": self.tracker.total_seconds / n,
+            "tracking_ms_per_iter": self.front.tracker.ms_per_iter,
+            "tracking_s_per_frame": self.front.tracker.total_seconds / n,
             "mapping_ms_per_iter": self.mapper.stats.ms_per_iter if st.poses else math.nan,
             "mapping_s_per_frame": self.mapper.stats.seconds / n if st.poses else math.nan,
             "mapping_calls": self.mapper.stats.calls if st.poses else 0,

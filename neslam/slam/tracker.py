@@ -73,14 +73,20 @@ class TrackTarget:
 
 
 class Tracker:
-    """Per-frame pose optimisation; ``cfg`` is the whole :class:`SLAMConfig`."""
+    """Per-frame pose optimisation with a run's ``tracking`` and ``render`` config sections
+    (``TrackingConfig``, ``RenderConfig``)."""
 
-    def __init__(self, cfg, lr: float, seed: int = 0, device="cpu"):
-        self.cfg = cfg
+    def __init__(self, tracking, render, lr: float, seed: int = 0, device="cpu"):
+        self.tracking, self.render = tracking, render
         self.lr = lr
         self.gen_dev = torch.Generator(device=device).manual_seed(seed + 2)
         self.total_iters = 0
         self.total_seconds = 0.0
+
+    @classmethod
+    def from_config(cls, cfg, lr: float, seed: int = 0, device="cpu") -> Tracker:
+        """The tracker of a whole ``SLAMConfig`` (it keeps its two sections only)."""
+        return cls(cfg.tracking, cfg.render, lr, seed, device)
 
     @property
     def ms_per_iter(self) -> float:
@@ -88,7 +94,7 @@ class Tracker:
 
     def _samples(self, D: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
         """Sample distances ``(N, S)`` of tracking rays with depth prior ``D``, ``S (N,)``."""
-        r, t_cfg = self.cfg.render, self.cfg.tracking
+        r, t_cfg = self.render, self.tracking
         near = torch.full_like(D, r.near)
         return sample_along_rays(near, torch.full_like(near, r.far), t_cfg.n_strat,
                                  t_cfg.n_surface, prior_depth=D,
@@ -98,7 +104,7 @@ class Tracker:
     def _render(self, field, target: TrackTarget, uv: torch.Tensor, T_wc: torch.Tensor):
         o, d = pixel_rays(uv[None], target.K, T_wc[None])
         D, S = gather(target.depth, uv), gather(target.std, uv)
-        stage = "color" if self.cfg.tracking.color_weight > 0 else "fine"
+        stage = "color" if self.tracking.color_weight > 0 else "fine"
         return render_rays(field, o[0], d[0], self._samples(D, S), stage), D
 
     def loss(self, field, target: TrackTarget, uv: torch.Tensor, T_wc: torch.Tensor):
@@ -113,7 +119,7 @@ class Tracker:
     def loss_of_render(self, out: dict, D: torch.Tensor, C: torch.Tensor,
                        target: TrackTarget, T_wc: torch.Tensor) -> torch.Tensor:
         """:meth:`loss` of rendered rays ``out`` with depth ``D (N,)`` / colour ``C (N, 3)``."""
-        t_cfg = self.cfg.tracking
+        t_cfg = self.tracking
         loss, keep = pose_loss(out, D, C, t_cfg.color_weight, t_cfg.min_valid_pixels)
         if keep is not None:
             if target.keypoints is not None and t_cfg.depth_weight > 0:
@@ -132,7 +138,7 @@ class Tracker:
         ``(P, 3)`` and matched keypoints ``(P, 2)`` (:func:`keypoint_icp_pairs`)."""
         from neslam.nets.keypoint_matching import keypoint_icp_pairs
 
-        c = self.cfg.tracking
+        c = self.tracking
         return keypoint_icp_pairs(term.prev_uv, term.prev_depth, term.cur_uv, T_cur_prev,
                                   target.K, max_px=c.icp_max_px, desc_prev=term.prev_desc,
                                   desc_cur=term.cur_desc, min_similarity=c.icp_min_similarity,
@@ -151,7 +157,7 @@ class Tracker:
 
     def pixels(self, target: TrackTarget, select, n: int) -> torch.Tensor:
         """Tracking pixels of one iteration: keypoint patches, or ``select(n)``."""
-        c = self.cfg.tracking
+        c = self.tracking
         if target.keypoints is None:
             return select(n)
         if not c.patch_loss or c.patch_size == 1:
@@ -161,7 +167,7 @@ class Tracker:
 
     def track(self, field, target: TrackTarget, guess: torch.Tensor, select) -> TrackResult:
         """Optimise the pose from ``guess (4, 4)``; ``select(n) -> uv (n, 2)`` picks pixels."""
-        c = self.cfg.tracking
+        c = self.tracking
         t0 = time.perf_counter()
         gn = target.keypoints is not None and c.keypoint_solver == "gauss_newton"
         run = self._gauss_newton if gn else self._adam
@@ -180,7 +186,7 @@ class Tracker:
         return TrackResult(pose, reason == "ok", reason, first, last, n_done, dt_s)
 
     def _adam(self, field, target: TrackTarget, guess: torch.Tensor, select):
-        c = self.cfg.tracking
+        c = self.tracking
         r = c.lr_trans_ratio
         lr = self.lr * (c.keypoint_lr_scale if target.keypoints is not None else 1.0)
         param = PoseParameter(guess.detach().clone(), scale=[r, r, r, 1.0, 1.0, 1.0])
@@ -227,7 +233,7 @@ class Tracker:
         """IRLS Gauss-Newton on :meth:`loss` (see :mod:`neslam.slam.gauss_newton`)."""
         from neslam.slam import gauss_newton as gn
 
-        c = self.cfg.tracking
+        c = self.tracking
         T = guess.detach().clone()
         first = last = math.nan
         reason = "ok"

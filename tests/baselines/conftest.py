@@ -9,24 +9,6 @@ def _one_torch_thread(one_torch_thread):
     """Every baseline test module runs with one torch thread (see tests/conftest.py)."""
 
 
-@pytest.fixture(scope="session")
-def synth_small(tmp_path_factory):
-    """20 frames of the synthetic room at 320x240, default noise (generated once)."""
-    from neslam.data.synth import generate
-
-    return generate(tmp_path_factory.mktemp("synth") / "room", n_frames=20, width=320,
-                    height=240, seed=0, progress=False)
-
-
-@pytest.fixture(scope="session")
-def small_dataset(synth_small):
-    """The sequence loaded once into memory (each test would otherwise re-read the PNGs)."""
-    from neslam.data import open_dataset
-
-    ds = open_dataset(synth_small)
-    return FrameList(list(ds), ds.root, ds.intrinsics, ds.gt_poses(), ds.timestamps())
-
-
 class FrameList:
     """A list of frames that quacks like an RGBDDataset (for doctored sequences)."""
 

@@ -1,21 +1,14 @@
-"""ORB and dense odometry on a short synthetic sequence, and the lost-track path."""
+"""ORB and dense odometry as baselines on a short synthetic sequence, and the lost-track path
+(the dense odometry's own tests: tests/odometry)."""
 
 import numpy as np
 import pytest
-import torch
 
 from neslam.baselines.common import run_tracker, save_result
 from neslam.baselines.orb import ORBConfig, ORBOdometry
 from neslam.data.trajectory import read_tum_trajectory
 from neslam.errors import ConfigError
-from neslam.geometry import se3_exp
-from neslam.odometry import (
-    DenseOdometry,
-    DenseOdometryConfig,
-    MotionModel,
-    make_odometry,
-    relative_transform,
-)
+from neslam.odometry import DenseOdometry, DenseOdometryConfig
 
 from .conftest import FrameList, ate_cm, blank_frame, static_cm
 
@@ -68,42 +61,6 @@ def test_blank_frame_is_lost_and_tracking_recovers(name, small_dataset):
     assert ate_cm(gt, res.poses) < 2 * ATE_BOUND_CM[name]
 
 
-@pytest.mark.parametrize("kind", ["depth", "rgb"])
-def test_icp_and_photometric_variants_track(kind, small_dataset):
-    frames = FrameList([small_dataset[i] for i in range(10)])
-    res = run_tracker(DenseOdometry(DenseOdometryConfig(type=kind)), frames, kind,
-                      progress=False)
-    gt = small_dataset.gt_poses()[:10]
-    assert res.frames_lost == 0
-    assert ate_cm(gt, res.poses) < 0.5 * static_cm(gt)
-
-
-def test_opencv_odometry_convention(small_dataset):
-    """cv2.Odometry's Rt maps source-camera points into the destination camera."""
-    a, b = small_dataset[0], small_dataset[2]
-    odom = make_odometry(DenseOdometryConfig(), a.intrinsics.matrix())
-    rel = relative_transform(odom, a, b)
-    gt = np.linalg.inv(b.pose) @ a.pose
-    assert np.abs(rel[:3, 3] - gt[:3, 3]).max() < 0.005
-    assert np.abs(rel[:3, :3] - gt[:3, :3]).max() < 0.005
-    # and it is not the inverse (the motion is large enough to tell)
-    assert np.abs(np.linalg.inv(gt)[:3, 3] - gt[:3, 3]).max() > 0.01
-
-
-def test_guided_odometry_beyond_the_basin(small_dataset):
-    """8 frames apart OpenCV alone fails; splatting to a rough guess first recovers it."""
-    a, b = small_dataset[0], small_dataset[8]
-    odom = make_odometry(DenseOdometryConfig(), a.intrinsics.matrix())
-    gt = np.linalg.inv(b.pose) @ a.pose
-    off = se3_exp(torch.tensor([[0.01, -0.01, 0.0, 0.0, 0.02, 0.0]], dtype=torch.float64))
-    guess = off[0].numpy() @ gt  # 1.4 cm and 1.1 deg off
-    rel = relative_transform(odom, a, b, guess)
-    assert rel is not None
-    assert np.abs(rel[:3, 3] - gt[:3, 3]).max() < 0.005
-    unguided = relative_transform(odom, a, b)
-    assert unguided is None or np.abs(unguided[:3, 3] - gt[:3, 3]).max() > 0.01
-
-
 def test_trajectory_written_and_readable(small_dataset, results, tmp_path):
     res = results["odometry"]
     path = save_result(res, tmp_path)
@@ -111,34 +68,6 @@ def test_trajectory_written_and_readable(small_dataset, results, tmp_path):
     np.testing.assert_allclose(stamps, small_dataset.timestamps(), atol=1e-6)
     np.testing.assert_allclose(poses, res.poses, atol=1e-6)
     assert (tmp_path / "stats.json").is_file()
-
-
-def test_orthonormalize_repairs_drifted_rotation():
-    from neslam.geometry import is_valid_pose
-    from neslam.odometry.motion import orthonormalize
-
-    T = se3_exp(torch.tensor([[0.1, 0.2, 0.3, 0.3, -0.2, 0.1]], dtype=torch.float64))[0].numpy()
-    bad = T.copy()
-    bad[:3, :3] *= 1.01  # a float32 chain's worth of scale drift, and more
-    assert not bool(is_valid_pose(torch.from_numpy(bad)))
-    fixed = orthonormalize(bad)
-    assert bool(is_valid_pose(torch.from_numpy(fixed), atol=1e-9))
-    np.testing.assert_allclose(fixed, T, atol=1e-9)
-
-
-def test_motion_model_constant_velocity():
-    step = se3_exp(torch.tensor([[0.01, 0.0, 0.02, 0.0, 0.03, 0.0]], dtype=torch.float64))[0]
-    step = step.numpy()
-    mm = MotionModel(damping=0.5)
-    mm.update(np.eye(4))
-    mm.update(step)
-    np.testing.assert_allclose(mm.predict(), step @ step, atol=1e-12)
-    coasted = mm.coast()
-    np.testing.assert_allclose(coasted, step @ step, atol=1e-12)
-    # damped: the next predicted step is half the motion
-    half = se3_exp(torch.tensor([[0.005, 0.0, 0.01, 0.0, 0.015, 0.0]],
-                                dtype=torch.float64))[0].numpy()
-    np.testing.assert_allclose(mm.predict(), step @ step @ half, atol=1e-9)
 
 
 @pytest.mark.parametrize("cls,kwargs,field", [

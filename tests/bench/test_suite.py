@@ -181,9 +181,9 @@ def test_yaml_errors_name_the_file(tmp_path):
 
 
 def test_shipped_config_parses():
-    from neslam.bench.config import REPO_ROOT
+    from neslam.resources import config_path
 
-    cfg = load_bench_config(REPO_ROOT / "configs" / "bench.yaml")
+    cfg = load_bench_config(config_path("bench.yaml"))
     names = [m.name for m in cfg.methods]
     assert {"orb", "odometry", "colmap", "tsdf_gt", "neslam"} <= set(names)
     assert {"synth_room", "synth_room_heavy", "tum_fr1_rpy"} == {d.name for d in cfg.datasets}

@@ -164,3 +164,34 @@ def test_frozen_blocks_map_gradients_and_restores_flags():
     assert torch.isfinite(g).all() and g.abs().sum() > 0  # the points still get gradients
     assert {n: p.requires_grad for n, p in field.named_parameters()} == before
     assert any(before.values())
+
+
+def test_surface_color_is_the_colour_and_trains_no_geometry():
+    # the same colour as the field's query; its gradient reaches the colour grid and the
+    # colour decoder only: every geometry grid and decoder stays without one
+    torch.manual_seed(0)
+    pts = torch.rand(500, 3) * 2
+    f = NeuralField.from_points(pts, FieldConfig(detail_levels=2, detail_log2_table=10))
+    for p in f.parameters():
+        p.requires_grad_(True)
+    x = torch.rand(300, 3) * 2
+    x[:5] = 50.0  # outside the bounds: black
+    got = f.surface_color(x)
+    torch.testing.assert_close(got, f.query(x, "color")["color"])
+    assert got[:5].abs().max() == 0
+    got.sum().backward()
+    assert f.grids["color"].feat.grad.abs().sum() > 0
+    assert any(p.grad is not None and p.grad.abs().sum() > 0
+               for p in f.color_decoder.parameters())
+    for name in ("coarse", "mid", "fine", "detail"):
+        assert f.grids[name].feat.grad is None, name
+    assert all(p.grad is None for p in f.decoders.parameters())
+    # decoder=False: the same colour, and the colour grid alone gets the gradient
+    f.zero_grad(set_to_none=True)
+    grid_only = f.surface_color(x, decoder=False)
+    torch.testing.assert_close(grid_only, got.detach())
+    grid_only.sum().backward()
+    assert f.grids["color"].feat.grad.abs().sum() > 0
+    assert all(p.grad is None for p in f.color_decoder.parameters())
+    with pytest.raises(ShapeError):
+        f.surface_color(torch.zeros(4, 2))

@@ -81,7 +81,7 @@ def fitted(tiny_room, fast_cfg):
     kf = slam._prepare(frame, torch.from_numpy(frame.pose))
     field = slam._make_field(frame_points(kf, 2048, slam._gen_kf), kf.pose)
     before = depth_error_cm(field, kf, frame)
-    Mapper(field, cfg, 0).optimize([kf], 60)
+    Mapper.from_config(field, cfg, 0).optimize([kf], 60)
     after = depth_error_cm(field, kf, frame)
     return {"cfg": cfg, "ds": ds, "field": field, "kf": kf, "frame": frame, "before": before,
             "after": after}

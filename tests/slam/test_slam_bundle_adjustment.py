@@ -27,7 +27,7 @@ def test_bundle_adjustment_pulls_a_moved_keyframe_back(fitted):
     cfg.mapping.pose_lr, cfg.mapping.mid_ratio, cfg.mapping.fine_ratio = 1e-3, 0.0, 0.0
     kf0, kf1 = _ba_window(fitted, [0.015, -0.01, 0.01, 0.008, -0.01, 0.006])
     gt, start = kf0.pose.clone(), kf1.pose.clone()
-    mapper = Mapper(copy.deepcopy(fitted["field"]), cfg, 0)
+    mapper = Mapper.from_config(copy.deepcopy(fitted["field"]), cfg, 0)
     mapper.optimize([kf0, kf1], 30)
     t0, r0 = pose_error(gt, start)
     t1, r1 = pose_error(gt, kf1.pose)
@@ -47,7 +47,7 @@ def test_without_pose_lr_mapping_leaves_poses_and_rays_alone(fitted):
     cfg.mapping.mid_ratio, cfg.mapping.fine_ratio = 0.0, 0.0
     kf0, kf1 = _ba_window(fitted, [0.015, -0.01, 0.01, 0.008, -0.01, 0.006])
     start = kf1.pose.clone()
-    mapper = Mapper(copy.deepcopy(fitted["field"]), cfg, 0)
+    mapper = Mapper.from_config(copy.deepcopy(fitted["field"]), cfg, 0)
     mapper.optimize([kf0, kf1], 4)
     assert torch.equal(kf1.pose, start) and mapper.refined == {}
     # the poses argument builds the same rays as the keyframes' own poses

@@ -24,7 +24,7 @@ def two_keyframes(tiny_room, fast_cfg):
     slam._gen_kf = torch.Generator().manual_seed(0)
     kfs = [slam._prepare(ds[i], torch.from_numpy(ds[i].pose)) for i in (0, 4)]
     field = slam._make_field(frame_points(kfs[0], 2048, slam._gen_kf), kfs[0].pose)
-    Mapper(field, cfg, 0).optimize(kfs[:1], 10)
+    Mapper.from_config(field, cfg, 0).optimize(kfs[:1], 10)
     return cfg, field, kfs
 
 
@@ -32,9 +32,9 @@ def _spy(monkeypatch):
     calls = []
     real = Mapper._loss
 
-    def spy(self, rays, stage, with_pose=False, holes=None):
-        calls.append((stage, len(rays), self.cfg.mapping.n_pixels))
-        return real(self, rays, stage, with_pose, holes)
+    def spy(self, rays, stage, *rest):
+        calls.append((stage, len(rays), self.mapping.n_pixels))
+        return real(self, rays, stage, *rest)
 
     monkeypatch.setattr(Mapper, "_loss", spy)
     return calls
@@ -45,16 +45,16 @@ def test_final_pass_is_all_colour_stage_at_its_own_batch_and_leaves_the_stats(
     _, field, kfs = two_keyframes
     cfg = fast_cfg("mapping.final_pixels=384", "mapping.n_pixels=128", "mapping.sdf_rays=256",
                    "mapping.final_threads=1")
-    mapper = Mapper(copy.deepcopy(field), cfg, 0)
+    mapper = Mapper.from_config(copy.deepcopy(field), cfg, 0)
     calls = _spy(monkeypatch)
     mapper.optimize(kfs, 4, final=True)
     # sdf_rays scale with the batch: 256 * 384 / 128 = 768 rays drawn, 384 of them rendered
     assert calls == [("color", 768, 384)] * 4
-    assert mapper.cfg is cfg and mapper.stats.iters == 0 and mapper.stats.calls == 0
+    assert mapper.mapping is cfg.mapping and mapper.stats.iters == 0 and mapper.stats.calls == 0
     calls.clear()
     two = fast_cfg("mapping.final_pixels=384", "mapping.n_pixels=128", "mapping.sdf_rays=256",
                    "mapping.final_threads=2")
-    Mapper(copy.deepcopy(field), two, 0).optimize(kfs, 4, final=True)
+    Mapper.from_config(copy.deepcopy(field), two, 0).optimize(kfs, 4, final=True)
     assert calls == [("color", 384, 192)] * 8  # each thread half of each batch
     calls.clear()
     mapper.optimize(kfs, 5)  # a window call: the usual stages and batch, counted
@@ -69,7 +69,7 @@ def test_final_pass_scales_only_the_geometry_grids_lr(two_keyframes, fast_cfg, g
     cfg = fast_cfg(f"mapping.final_geometry_lr={geometry_lr}")
     f = copy.deepcopy(field)
     before = {k: f.grids[k].feat.detach().clone() for k in ("coarse", "mid", "fine", "color")}
-    Mapper(f, cfg, 0).optimize(kfs, 3, final=True)
+    Mapper.from_config(f, cfg, 0).optimize(kfs, 3, final=True)
     moved = {k: float((f.grids[k].feat.detach() - v).abs().max()) for k, v in before.items()}
     assert moved["color"] > 0
     if geometry_lr == 0:
@@ -108,7 +108,7 @@ def test_split_gradients_are_the_mean_of_the_parts_computed_one_by_one(two_keyfr
     _, field, kfs = two_keyframes
     cfg = fast_cfg("mapping.final_pixels=512")
     f = copy.deepcopy(field)
-    mapper = Mapper(f, cfg, 0)
+    mapper = Mapper.from_config(f, cfg, 0)
     params = [f.grids[k].feat for k in ("coarse", "mid", "fine", "color")] + \
         f.color_decoder_parameters()
     rays = sample_window_rays(kfs, 512, torch.Generator().manual_seed(3))
@@ -133,7 +133,7 @@ def test_final_pass_gives_the_same_map_twice(two_keyframes, fast_cfg):
     maps = []
     for _ in range(2):
         f = copy.deepcopy(field)
-        Mapper(f, fast_cfg("mapping.final_threads=2"), 7).optimize(kfs, 3, final=True)
+        Mapper.from_config(f, fast_cfg("mapping.final_threads=2"), 7).optimize(kfs, 3, final=True)
         maps.append(torch.cat([p.detach().reshape(-1) for p in f.parameters()]))
     assert torch.equal(maps[0], maps[1])
 
@@ -153,7 +153,7 @@ def test_final_pass_draws_its_own_hole_rays(two_keyframes, fast_cfg, monkeypatch
     monkeypatch.setattr(Mapper, "_hole_loss",
                         lambda self, holes: sizes.append(len(holes)) or real(self, holes))
     cfg = fast_cfg(f"mapping.final_hole_rays={hole_rays}", "mapping.hole_rays=0")
-    mapper = Mapper(copy.deepcopy(field), cfg, 0)
+    mapper = Mapper.from_config(copy.deepcopy(field), cfg, 0)
     mapper.optimize([kfs[0], holed], 3)  # window calls keep mapping.hole_rays (0)
     assert sizes == []
     mapper.optimize([kfs[0], holed], 3, final=True)

@@ -123,7 +123,7 @@ def test_gauss_newton_at_colour_weight_zero_ignores_the_colours(box_frame, monke
             tgt = TrackTarget(color, target.depth, target.std, target.K, keypoints=kp)
             cfg = gn_config(f"tracking.color_weight={w}", "tracking.gn_iters=3")
             asked.clear()
-            res = Tracker(cfg, lr=1e-3, seed=0).track(field, tgt, start, pixel_select())
+            res = Tracker.from_config(cfg, lr=1e-3, seed=0).track(field, tgt, start, pixel_select())
             assert res.ok, res.reason
             poses[w, name] = res.pose
             # the colour Jacobians (three of five backward passes) only where they are used
@@ -149,7 +149,8 @@ def test_gauss_newton_recovers_a_perturbed_pose(box_frame):
     # fixed 3x3 patches on 40 keypoints, as keypoint tracking uses them
     target = TrackTarget(target.color, target.depth, target.std, target.K,
                          keypoints=pixel_select(1)(40))
-    res = Tracker(gn_config(), lr=1e-3, seed=0).track(field, target, start, pixel_select())
+    res = Tracker.from_config(gn_config(), lr=1e-3, seed=0).track(field, target, start,
+                                                                 pixel_select())
     assert res.ok, res.reason
     t0, r0 = pose_error(gt, start)
     t1, r1 = pose_error(gt, res.pose)
@@ -163,8 +164,8 @@ def test_random_pixel_frames_keep_adam(box_frame):
     redrawn every step, which suits Adam and not Gauss-Newton."""
     field, gt, target = box_frame
     start = perturb_pose(gt, [0.02, -0.015, 0.01, 0.01, -0.015, 0.01])
-    runs = [Tracker(load_config(None, sets), lr=1e-3, seed=0).track(field, target, start,
-                                                                    pixel_select())
+    runs = [Tracker.from_config(load_config(None, sets), lr=1e-3, seed=0).track(
+                field, target, start, pixel_select())
             for sets in ([], ["tracking.keypoint_solver=gauss_newton"])]
     assert torch.equal(runs[0].pose, runs[1].pose) and runs[1].iters == 8
 
@@ -222,8 +223,8 @@ def test_gauss_newton_icp_term_alone_recovers_the_motion():
     term = KeypointTerm(uv, depth, desc, T_prev, project(pts, K), desc)
     target = TrackTarget(torch.zeros(48, 64, 3), torch.zeros(48, 64), torch.zeros(48, 64), K,
                          icp=term)
-    tracker = Tracker(load_config(None, ["tracking.icp_radius=40", "tracking.icp_max_px=60"]),
-                      lr=1e-3)
+    tracker = Tracker.from_config(
+        load_config(None, ["tracking.icp_radius=40", "tracking.icp_max_px=60"]), lr=1e-3)
     T = perturb_pose(T_cur, [0.01, 0.01, -0.01, -0.01, 0.01, 0.005])
     for _ in range(8):
         neq = gn.NormalEquations()

@@ -59,7 +59,7 @@ def icp_target(uv, depth, cur_uv, desc_prev=None, desc_cur=None):
 
 def test_icp_term_is_zero_at_truth_and_pulls_the_pose_there():
     uv, depth, T_true, cur_uv = scene()
-    tracker = Tracker(load_config(None, ["tracking.icp_max_px=50"]), lr=1e-2)
+    tracker = Tracker.from_config(load_config(None, ["tracking.icp_max_px=50"]), lr=1e-2)
     tgt = icp_target(uv, depth, cur_uv)
     assert float(tracker.icp_loss(tgt, T_true)) < 1e-3
     # Adam on L_ICP alone, from a perturbed start: the pose error shrinks several-fold
@@ -83,7 +83,7 @@ def test_icp_term_is_zero_at_truth_and_pulls_the_pose_there():
 
 def test_icp_gradient_matches_finite_differences():
     uv, depth, T_true, cur_uv = scene(seed=1)
-    tracker = Tracker(load_config(None, ["tracking.icp_max_px=50"]), lr=1e-2)
+    tracker = Tracker.from_config(load_config(None, ["tracking.icp_max_px=50"]), lr=1e-2)
     tgt = icp_target(uv, depth, cur_uv)
     from neslam.geometry import se3_exp
 
@@ -116,7 +116,7 @@ def test_icp_radius_match_prefers_the_descriptor_over_the_nearest_pixel():
 def test_icp_descriptor_check_drops_disagreeing_pairs():
     uv, depth, T_true, cur_uv = scene()
     cfg = load_config(None, ["tracking.icp_max_px=50", "tracking.icp_min_similarity=0.5"])
-    tracker = Tracker(cfg, lr=1e-2)
+    tracker = Tracker.from_config(cfg, lr=1e-2)
     a = torch.tensor([[1.0, 0, 0, 0]]).repeat(len(uv), 1)
     b = torch.tensor([[0.0, 1, 0, 0]]).repeat(len(uv), 1)
     off = perturb_pose(T_true, [0.01, 0, 0, 0, 0, 0])
@@ -144,7 +144,7 @@ def test_keypoint_mode_steps_at_its_own_lr():
     # one Adam step moves every se(3) coordinate by the lr: keypoint targets by
     # lr x keypoint_lr_scale, random-pixel targets (and fallbacks) by the lr itself
     cfg = load_config(None, ["tracking.iters=1", "tracking.keypoint_lr_scale=3"])
-    tracker = Tracker(cfg, lr=1e-3)
+    tracker = Tracker.from_config(cfg, lr=1e-3)
     goal = perturb_pose(torch.eye(4), [0.1, -0.1, 0.1, 0.1, -0.1, 0.1])
     tracker.loss = lambda field, target, uv, T: ((T - goal) ** 2).sum()
     z = torch.zeros(60, 80)
@@ -162,7 +162,7 @@ def test_keypoint_mode_steps_at_its_own_lr():
 
 def test_frontend_detects_with_depth_and_falls_back_without_texture(tiny_room):
     cfg = load_config(None, ["tracking.n_keypoints=20", "tracking.min_keypoints=5"])
-    fe = KeypointFrontend(cfg)
+    fe = KeypointFrontend.from_config(cfg)
     frame = open_dataset(tiny_room)[0]
     color = torch.from_numpy(frame.color).float()
     depth = torch.from_numpy(frame.depth).float()
@@ -300,7 +300,7 @@ def test_keyframe_references_pick_the_keyframes_that_see_the_view():
                                                      .manual_seed(5)), dim=1)
     cfg = load_config(None, ["tracking.icp_keyframes=2", "tracking.min_keypoints=5",
                              "refine.enabled=false"])
-    fe = KeypointFrontend(cfg)
+    fe = KeypointFrontend.from_config(cfg)
     # keyframe 0 saw the scene from the identity pose, keyframe 5 looked the other way,
     # keyframe 10 is the previous frame (it has its own term)
     away = perturb_pose(torch.eye(4), [0, 0, 0, 0, math.pi, 0])
@@ -315,7 +315,8 @@ def test_keyframe_references_pick_the_keyframes_that_see_the_view():
     assert torch.equal(refs[0].prev_pose, torch.eye(4)) and refs[0].cur_uv is cur.uv
     assert fe.reference_terms(cur, T_true, K, 80, 60) and fe.summary()[
         "icp_keyframe_terms_mean"] == 1.0
-    off = KeypointFrontend(load_config(None, ["refine.enabled=false", "tracking.icp_keyframes=0"]))
+    off = KeypointFrontend.from_config(
+        load_config(None, ["refine.enabled=false", "tracking.icp_keyframes=0"]))
     off.remember_keyframe(kf0, torch.eye(4), 0)
     assert off.reference_terms(cur, T_true, K, 80, 60) == []  # icp_keyframes = 0: none
 
@@ -326,8 +327,8 @@ def test_keyframe_reference_term_corrects_a_drifted_previous_pose():
     from neslam.geometry import PoseParameter
 
     uv, depth, T_true, cur_uv = scene()
-    tracker = Tracker(load_config(None, ["tracking.icp_max_px=50", "tracking.icp_trim=1"]),
-                      lr=1e-2)
+    tracker = Tracker.from_config(
+        load_config(None, ["tracking.icp_max_px=50", "tracking.icp_trim=1"]), lr=1e-2)
     drift = perturb_pose(torch.eye(4), [0.02, 0, 0, 0, 0.01, 0])
     tgt = icp_target(uv, depth, cur_uv)
     tgt.icp.prev_pose = drift

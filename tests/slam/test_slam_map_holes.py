@@ -84,7 +84,7 @@ def test_hole_rays_enter_the_colour_stage_only(tiny_room, fast_cfg):
     kf.depth[:10] = 0.0  # a band without depth
     kf.valid_idx = torch.nonzero(kf.depth.reshape(-1) > 0)[:, 0]
     field = slam._make_field(frame_points(kf, 1024, torch.Generator().manual_seed(0)), kf.pose)
-    parts = Mapper(field, cfg, 0).optimize([kf], 5)
+    parts = Mapper.from_config(field, cfg, 0).optimize([kf], 5)
     assert "hole_color" in parts and np.isfinite(parts["hole_color"])
-    parts = Mapper(field, fast_cfg(), 0).optimize([kf], 5)
+    parts = Mapper.from_config(field, fast_cfg(), 0).optimize([kf], 5)
     assert "hole_color" not in parts

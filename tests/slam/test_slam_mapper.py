@@ -35,7 +35,7 @@ def test_sdf_rays_beyond_rendered_pixels(fitted, fast_cfg):
     kf = fitted["kf"]
     cfg = fast_cfg("mapping.n_pixels=64", "mapping.sdf_rays=256", "mapping.sdf_weight=1")
     field = copy.deepcopy(fitted["field"])
-    mapper = Mapper(field, cfg, 0)
+    mapper = Mapper.from_config(field, cfg, 0)
     assert mapper.rays_per_iter() == 256
     rays = sample_window_rays([kf], mapper.rays_per_iter(), torch.Generator().manual_seed(1))
     assert len(rays) == 256 and len(rays.head(64)) == 64
@@ -47,15 +47,15 @@ def test_sdf_rays_beyond_rendered_pixels(fitted, fast_cfg):
     mixed = type(rays)(*(torch.cat([a[:64], b[64:]]) for a, b in zip(
         (rays.origins, rays.dirs, rays.depth, rays.std, rays.color),
         (tail.origins, tail.dirs, tail.depth, tail.std, tail.color))))
-    mapper_b = Mapper(field, cfg, 0)
+    mapper_b = Mapper.from_config(field, cfg, 0)
     _, parts_b = mapper_b.loss(mixed, "color")
-    mapper_c = Mapper(field, cfg, 0)
+    mapper_c = Mapper.from_config(field, cfg, 0)
     _, parts_c = mapper_c.loss(rays, "color")
     assert parts_c == parts  # same seed, same rays: deterministic
     assert parts_b["sdf"] != parts["sdf"]
     assert parts_b["depth_fine"] == pytest.approx(parts["depth_fine"], rel=1e-5)
     cfg_off = fast_cfg("mapping.n_pixels=64", "mapping.sdf_rays=256", "mapping.sdf_weight=0")
-    assert Mapper(field, cfg_off, 0).rays_per_iter() == 64
+    assert Mapper.from_config(field, cfg_off, 0).rays_per_iter() == 64
 
 
 def reference_mapping_loss(mapper, rays, stage):
@@ -65,7 +65,7 @@ def reference_mapping_loss(mapper, rays, stage):
     from neslam.render.losses import color_l1, depth_nll_loss, eikonal_loss
     from neslam.slam.mapper import sdf_supervision
 
-    r, m, f = mapper.cfg.render, mapper.cfg.mapping, mapper.field
+    r, m, f = mapper.render, mapper.mapping, mapper.field
     near = torch.full((len(rays),), r.near)
     t_all = sample_along_rays(near, torch.full_like(near, r.far), r.n_strat, r.n_surface,
                               prior_depth=rays.depth,
@@ -101,8 +101,8 @@ def test_shared_decoding_matches_separate_render_and_sdf_terms(fitted, fast_cfg,
     field = copy.deepcopy(fitted["field"])
     rays = sample_window_rays([kf], max(64, sdf_rays), torch.Generator().manual_seed(3))
     params = [g.feat for g in field.grids.values()]
-    got, _ = Mapper(field, cfg, 5).loss(rays, stage)
-    ref = reference_mapping_loss(Mapper(field, cfg, 5), rays, stage)
+    got, _ = Mapper.from_config(field, cfg, 5).loss(rays, stage)
+    ref = reference_mapping_loss(Mapper.from_config(field, cfg, 5), rays, stage)
     torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-6)
     g_got = torch.autograd.grad(got, params, allow_unused=True)
     g_ref = torch.autograd.grad(ref, params, allow_unused=True)
@@ -119,7 +119,7 @@ def test_lr_beta_alone_decides_whether_beta_moves(fitted, lr_beta):
     field = copy.deepcopy(fitted["field"])
     before = float(field.beta.detach())
     dec_before = [p.detach().clone() for p in field.color_decoder_parameters()]
-    Mapper(field, cfg, 0).optimize([fitted["kf"]], 6)  # 3 colour-stage steps
+    Mapper.from_config(field, cfg, 0).optimize([fitted["kf"]], 6)  # 3 colour-stage steps
     moved = abs(float(field.beta.detach()) - before)
     assert (moved > 1e-5) if lr_beta > 0 else (moved == 0.0)
     # the colour decoder keeps its own rate either way
@@ -129,7 +129,7 @@ def test_lr_beta_alone_decides_whether_beta_moves(fitted, lr_beta):
 
 def test_a_mapping_call_that_leaves_the_map_non_finite_is_rolled_back(fitted, monkeypatch):
     field = copy.deepcopy(fitted["field"])
-    mapper = Mapper(field, fitted["cfg"], 0)
+    mapper = Mapper.from_config(field, fitted["cfg"], 0)
     before = {k: v.detach().clone() for k, v in field.state_dict().items()}
     real_step = torch.optim.Adam.step
 
@@ -152,9 +152,9 @@ def test_a_mapping_call_that_leaves_the_map_non_finite_is_rolled_back(fitted, mo
 
 def test_non_finite_batches_are_skipped_and_counted(fitted, monkeypatch):
     field = copy.deepcopy(fitted["field"])
-    mapper = Mapper(field, fitted["cfg"], 0)
+    mapper = Mapper.from_config(field, fitted["cfg"], 0)
     before = {k: v.detach().clone() for k, v in field.state_dict().items()}
-    monkeypatch.setattr(Mapper, "_loss", lambda self, rays, stage, with_pose=False, holes=None: (
+    monkeypatch.setattr(Mapper, "_loss", lambda self, rays, stage, *rest: (
         torch.tensor(float("nan"), requires_grad=True), {}, None))
     parts = mapper.optimize([fitted["kf"]], 4)
     assert parts["skipped_nonfinite"] == 4 and not parts["rolled_back"]
@@ -169,12 +169,38 @@ def test_detail_hash_moves_only_in_the_stages_that_train_it(fitted):
         detail.zero_()
     cfg = copy.deepcopy(fitted["cfg"])
     cfg.mapping.mid_ratio, cfg.mapping.fine_ratio = 1.0, 1.0  # a call of mid stage alone
-    Mapper(field, cfg, 0).optimize([fitted["kf"]], 3)
+    Mapper.from_config(field, cfg, 0).optimize([fitted["kf"]], 3)
     assert float(detail.detach().abs().max()) == 0.0
     cfg.mapping.mid_ratio, cfg.mapping.fine_ratio = 0.0, 0.5  # fine, then colour
-    Mapper(field, cfg, 0).optimize([fitted["kf"]], 4)
+    Mapper.from_config(field, cfg, 0).optimize([fitted["kf"]], 4)
     assert float(detail.detach().abs().max()) > 0.0
     cfg.mapping.lr_detail = 0.0
     before = detail.detach().clone()
-    Mapper(field, cfg, 0).optimize([fitted["kf"]], 4)
+    Mapper.from_config(field, cfg, 0).optimize([fitted["kf"]], 4)
     assert torch.equal(detail.detach(), before)
+
+
+def test_surface_colour_term_moves_only_the_colour(fitted, fast_cfg):
+    # the colour-stage loss with observed-surface colour points: a term of its own, whose
+    # gradient adds to the colour grid alone; the geometry grids get the same as without
+    kf = fitted["kf"]
+    cfg = fast_cfg("mapping.n_pixels=64", "mapping.sdf_rays=64",
+                   "mapping.surface_color_points=256", "mapping.surface_color_weight=0.5")
+    field = copy.deepcopy(fitted["field"])
+    rays = sample_window_rays([kf], 64, torch.Generator().manual_seed(3))
+    surface = sample_window_rays([kf], 256, torch.Generator().manual_seed(4))
+    names = ["coarse", "mid", "fine", "detail", "color"]
+    params = [field.grids[n].feat for n in names]
+
+    def grads(surf):
+        mapper = Mapper.from_config(field, cfg, 5)
+        loss, parts, _ = mapper._loss(rays, "color", False, None, surf)
+        return parts, dict(zip(names, torch.autograd.grad(loss, params, allow_unused=True)))
+
+    with_parts, with_g = grads(surface)
+    without_parts, without_g = grads(None)
+    assert "surface_color" in with_parts and "surface_color" not in without_parts
+    assert 0 < with_parts["surface_color"] < 1
+    for n in ("coarse", "mid", "fine", "detail"):
+        torch.testing.assert_close(with_g[n], without_g[n], rtol=0, atol=0)
+    assert not torch.equal(with_g["color"], without_g["color"])

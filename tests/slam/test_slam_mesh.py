@@ -117,3 +117,45 @@ def test_decoding_only_near_what_keyframes_saw_gives_the_same_mesh():
     lo, hi = np.maximum(lo, field.bounds[0].numpy()), np.minimum(hi, field.bounds[1].numpy())
     mask = M.seen_lattice(M.grid_axes(lo, hi, 0.04), 0.04, kfs, 0.1)
     assert 0.05 < mask.mean() < 0.9
+
+
+def test_every_tracked_frame_decides_what_was_seen():
+    # the keyframe's depth reads only the left half of the wall; a frame that was no
+    # keyframe read all of it: with its view the right half stays, without it it is culled
+    from types import SimpleNamespace
+
+    from neslam.slam.mesh import cull_depth, cull_views
+
+    kf = keyframe()
+    kf.depth[:, CAM.width // 2:] = 0.0
+    full = torch.full((CAM.height, CAM.width), 2.0)
+    state = SimpleNamespace(cull_depths={0: cull_depth(kf.depth), 7: cull_depth(full)},
+                            position={0: 0, 7: 1}, poses=[torch.eye(4, dtype=torch.float64)] * 2)
+    views = cull_views(state, CAM)
+    assert len(views) == 2 and views[1].depth.shape == (8, 10)
+    assert views[1].intrinsics.width == 10 and views[1].intrinsics.height == 8
+    kf_only = extract_mesh(WallAndBlob(), [kf], voxel=0.04, free_space_tol=0.05)
+    both = extract_mesh(WallAndBlob(), [kf], voxel=0.04, free_space_tol=0.05, views=views)
+    x_kf = kf_only.vertices[kf_only.vertices[:, 2] > 1.9, 0]
+    x_both = both.vertices[both.vertices[:, 2] > 1.9, 0]
+    assert x_kf.max() < 0.3 and x_both.max() > 0.6  # the wall's right half: x > 0
+    # the floater test reads the keyframe only: the blob in front of its left half still goes
+    assert not ((np.abs(both.vertices[:, 2] - 1.0) < 0.15) & (both.vertices[:, 0] < -0.1)).any()
+
+
+def test_cull_views_follow_the_poses_the_state_holds_now():
+    from types import SimpleNamespace
+
+    from neslam.slam.mesh import cull_depth, cull_views
+
+    depth = torch.arange(CAM.height * CAM.width, dtype=torch.float32).reshape(CAM.height,
+                                                                                CAM.width)
+    d = cull_depth(depth / 1000)
+    assert d.dtype == torch.float16 and d.shape == (8, 10)
+    assert float(d[1, 1]) == float((depth[4, 4] / 1000).half())
+    moved = torch.eye(4, dtype=torch.float64)
+    moved[0, 3] = 0.25
+    state = SimpleNamespace(cull_depths={3: d, 9: d}, position={3: 0}, poses=[moved])
+    views = cull_views(state, CAM)  # frame 9 has no pose (tracking failed): no view
+    assert len(views) == 1 and views[0].pose.dtype == torch.float32
+    assert float(views[0].pose[0, 3]) == 0.25

@@ -100,6 +100,23 @@ def test_run_folder_has_all_outputs(seq_run):
     assert metrics["trajectory"]["ate_rmse_cm"] == pytest.approx(ate)
     # first pose anchors the map at GT; tracking starts from there
     np.testing.assert_allclose(poses[0], ds.gt_poses()[0], atol=1e-6)
+    # mesh.cull_frames: keyframes (the default) keeps no other frame's depth for the culling
+    from neslam.slam.checkpoint import SavedRun
+
+    assert SavedRun(out).state.cull_depths == {}
+
+
+def test_culling_against_every_frame_keeps_their_depth(tiny_room, fast_cfg, tmp_path):
+    import torch
+
+    from neslam.slam.checkpoint import SavedRun
+
+    ds = open_dataset(tiny_room, max_frames=5)
+    m = NeSLAM(fast_cfg("mode=sequential", "mesh.cull_frames=all", "output.n_renders=0",
+                        "output.mesh_views=0")).run(ds, tmp_path / "all")
+    kept = SavedRun(tmp_path / "all").state.cull_depths
+    assert sorted(kept) == list(range(len(ds))) and kept[0].shape == (15, 20)
+    assert kept[0].dtype == torch.float16 and m["mesh"]["faces"] > 0
 
 
 def test_sequential_is_deterministic(tiny_room, fast_cfg, tmp_path):
@@ -343,3 +360,48 @@ def test_end_to_end_bounds_on_ate_and_the_map(tiny_room, fast_cfg, tmp_path):
         ratios.append(t["ate_rmse_cm"] / t["static_ate_cm"])
         assert img["depth_l1_cm"] < 6.5 and img["psnr_db"] > 15.0, (seed, img)
     assert sorted(ratios)[1] < 0.4, ratios
+
+
+def test_run_returns_a_record_that_the_finish_reads_alone(seq_run, tmp_path):
+    # the record holds what the outputs need: the finish run again from it alone, into
+    # another folder, writes the same figures, with no system behind it
+    import torch
+
+    from neslam.slam.outputs import RunFolder, finish_run
+    from neslam.slam.record import RunRecord
+
+    out, rec, ds = seq_run
+    assert isinstance(rec, RunRecord)
+    _, poses = read_tum_trajectory(out / "trajectory.txt")
+    np.testing.assert_allclose(rec.poses, poses, atol=1e-6)
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert rec["trajectory"]["ate_rmse_cm"] == pytest.approx(on_disk["trajectory"]["ate_rmse_cm"])
+    kf_idx = [kf.index for kf in rec.keyframes]
+    assert sorted(rec.priors()) == sorted(kf_idx)
+    # priors/ and the guided figures are of keyframes, with the prior mapping used
+    assert set(on_disk["image"]["guided_frames"]) <= set(kf_idx)
+    D, _ = rec.priors()[kf_idx[0]]
+    assert torch.equal(D, rec.keyframes[0].depth)
+    again = finish_run(rec, RunFolder(tmp_path / "again"), ds, ds.gt_poses())
+    for key in ("depth_l1_cm", "psnr_db", "depth_l1_guided_cm"):
+        assert again["image"][key] == pytest.approx(on_disk["image"][key], rel=1e-6), key
+    assert (tmp_path / "again" / "mesh.ply").is_file()
+    assert again["mapping"]["keyframes"] == on_disk["mapping"]["keyframes"]
+
+
+def test_color_capacity_benchmark_trains_a_fresh_colour_field(seq_run, tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "color_capacity.py"
+    spec = importlib.util.spec_from_file_location("color_capacity", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out, _, _ = seq_run
+    for steps in (0, 40):
+        assert bench.main([str(out), "base:", "--steps", str(steps), "--points", "512",
+                           "--held", "2", "--out", str(tmp_path / f"s{steps}")]) == 0
+    r0, r40 = (json.loads((tmp_path / f"s{s}" / "results.json").read_text())["variants"][0]
+               for s in (0, 40))
+    assert r40["train_psnr_db"] > r0["train_psnr_db"] + 1.0  # training the fresh field helps
+    assert np.isfinite(r40["held_psnr_db"])

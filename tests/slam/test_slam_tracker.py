@@ -26,7 +26,7 @@ def test_tracking_recovers_small_perturbation(fitted):
     # 0.78-0.81, rotation 0.25-0.32 over three seeds; without it 0.43-0.71 / 0.45-0.61), so a
     # single draw sits too close to any fixed bound.
     for seed in range(3):
-        tracker = Tracker(cfg, lr=1e-3, seed=seed)
+        tracker = Tracker.from_config(cfg, lr=1e-3, seed=seed)
         gen = torch.Generator().manual_seed(seed)
 
         def select(n, gen=gen):
@@ -55,7 +55,7 @@ def test_tracking_leaves_the_map_untouched_and_matches_a_map_with_gradients(fitt
 
     def run(f):
         gen = torch.Generator().manual_seed(0)
-        return Tracker(cfg, lr=1e-3, seed=0).track(
+        return Tracker.from_config(cfg, lr=1e-3, seed=0).track(
             f, target, start, lambda n: valid[torch.randint(len(valid), (n,), generator=gen)]
             [:, [1, 0]].float())
 
@@ -94,7 +94,7 @@ def test_color_weight_zero_tracks_on_depth_alone(fitted, color_weight):
     for color in (kf.color, noise):
         target = TrackTarget(color, kf.depth, kf.std, kf.intrinsics.matrix_tensor())
         gen = torch.Generator().manual_seed(0)
-        res = Tracker(cfg, lr=1e-3, seed=0).track(
+        res = Tracker.from_config(cfg, lr=1e-3, seed=0).track(
             fitted["field"], target, start,
             lambda n, gen=gen: valid[torch.randint(len(valid), (n,), generator=gen)])
         assert res.ok, res.reason
@@ -102,13 +102,14 @@ def test_color_weight_zero_tracks_on_depth_alone(fitted, color_weight):
     assert torch.equal(poses[0], poses[1]) == (color_weight == 0)
     # without the colour term the render decodes no colour (the cheaper "fine" query)
     uv = valid[:64]
-    out, _ = Tracker(cfg, lr=1e-3, seed=0)._render(fitted["field"], target, uv, start)
+    out, _ = Tracker.from_config(cfg, lr=1e-3, seed=0)._render(fitted["field"], target, uv,
+                                                               start)
     assert ("color" in out) == (color_weight > 0)
 
 
 def test_nan_loss_falls_back_to_motion_model(fitted, monkeypatch):
     cfg, kf = fitted["cfg"], fitted["kf"]
-    tracker = Tracker(cfg, lr=3e-3, seed=0)
+    tracker = Tracker.from_config(cfg, lr=3e-3, seed=0)
     guess = perturb_pose(kf.pose, [0.01, 0, 0, 0, 0, 0])
     monkeypatch.setattr(Tracker, "loss", lambda self, *a: torch.tensor(float("nan"),
                                                                       requires_grad=True))
@@ -121,7 +122,7 @@ def test_nan_loss_falls_back_to_motion_model(fitted, monkeypatch):
 def test_jump_is_rejected(fitted):
     cfg, kf = copy.deepcopy(fitted["cfg"]), fitted["kf"]
     cfg.tracking.max_translation = 1e-9  # any movement at all counts as a jump
-    tracker = Tracker(cfg, lr=5e-2, seed=0)
+    tracker = Tracker.from_config(cfg, lr=5e-2, seed=0)
     target = TrackTarget(kf.color, kf.depth, kf.std, kf.intrinsics.matrix_tensor())
     valid = torch.nonzero(kf.depth > 0)[:, [1, 0]].float()
     guess = perturb_pose(kf.pose, [0.05, 0, 0, 0, 0, 0])
@@ -144,7 +145,7 @@ def _toy_track(loss_fn, iters, average, lr, seed=0):
     cfg = SLAMConfig()
     cfg.tracking.iters, cfg.tracking.average_iters = iters, average
     cfg.validate()
-    tracker = Tracker(cfg, lr=lr, seed=seed)
+    tracker = Tracker.from_config(cfg, lr=lr, seed=seed)
     calls = iter(range(10**6))
     tracker.loss = lambda field, target, uv, T: loss_fn(T, next(calls))
     target = TrackTarget(torch.zeros(4, 4, 3), torch.ones(4, 4), torch.ones(4, 4), torch.eye(3))

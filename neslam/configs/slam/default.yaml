@@ -148,6 +148,9 @@ mapping:
   sdf_band: 0.1
   sdf_rays: 512
   sdf_samples: 16
+  surface_color_points: 0
+  surface_color_weight: 0.3
+  surface_color_decoder: true
   hole_rays: 0
   hole_std: 0.1
   hole_strat: 8
@@ -164,6 +167,7 @@ mapping:
 mesh:
   voxel: 0.03
   cull: true
+  cull_frames: keyframes  # or all: every tracked frame decides what was seen
   depth_tol: 0.1
   free_space_tol: 0.05
   min_component: 100

@@ -7,3 +7,5 @@ tracking:
   keypoint_solver: gauss_newton  # keypoint frames: three Gauss-Newton steps, not 8 Adam steps
 mapping:
   window: 5
+  surface_color_points: 4096  # colour at the observed surface; consistent colour across views
+  surface_color_weight: 0.15

@@ -33,11 +33,13 @@ SCENES = ("room",)
 
 
 def default_photo_dir() -> Path:
-    """TUM fr1/rpy colour frames used as poster textures when present (CC BY 4.0)."""
+    """TUM fr1/rpy colour frames used as poster textures when present (CC BY 4.0): those of
+    ``$NESLAM_TUM_RPY``, else of ``../shared/data/tum_fr1_rpy_200`` from the working
+    directory (where a checkout's root has the sample, as the shipped configs assume)."""
     root = os.environ.get("NESLAM_TUM_RPY")
     if root:
         return Path(root) / "rgb"
-    return Path(__file__).resolve().parents[4] / "shared" / "data" / "tum_fr1_rpy_200" / "rgb"
+    return Path("..") / "shared" / "data" / "tum_fr1_rpy_200" / "rgb"
 
 
 def _check_int(field: str, value, minimum: int) -> int:
