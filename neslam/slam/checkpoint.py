@@ -117,10 +117,10 @@ class SavedRun:
 
     def pose_of(self, index: int):
         """The ``(4, 4)`` camera-to-world pose of tracked frame ``index``."""
-        p = self.state.position.get(index)
-        if p is None:
+        T = self.state.pose_of(index)
+        if T is None:
             done = sorted(self.state.position)
             raise DataError(f"frame {index} was not tracked in this run (frames "
                             f"{done[0]}..{done[-1]})" if done else "no frame was tracked",
                             self.root)
-        return self.state.poses[p]
+        return T

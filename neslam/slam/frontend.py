@@ -10,7 +10,7 @@ One :class:`TrackingFrontEnd` per run owns
 * what it remembers of tracked frames and keyframes for the next ones, and moving that
   memory when bundle adjustment refines a keyframe.
 
-The system's frame loop then reads load -> prior -> track -> map -> record
+The system's frame loop then reads load -> prior -> track -> record -> map
 (:meth:`neslam.slam.system.NeSLAM._frame`).
 """
 

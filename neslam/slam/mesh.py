@@ -51,11 +51,10 @@ def cull_views(state, intrinsics) -> list[CullView]:
     ``intrinsics`` are the frames' own."""
     views = []
     for index, d in getattr(state, "cull_depths", {}).items():
-        p = state.position.get(index)
-        if p is None:
-            continue
-        views.append(CullView(state.poses[p].float(), d.float(),
-                              intrinsics.resize(d.shape[1], d.shape[0])))
+        T = state.pose_of(index)
+        if T is not None:
+            views.append(CullView(T.float(), d.float(),
+                                  intrinsics.resize(d.shape[1], d.shape[0])))
     return views
 
 

@@ -56,8 +56,7 @@ class RunRecord(Mapping):
     @property
     def poses(self) -> np.ndarray:
         """``(N, 4, 4)`` float64 camera-to-world poses of the tracked frames."""
-        st = self.state
-        return torch.stack(st.poses).numpy() if st.poses else np.zeros((0, 4, 4))
+        return self.state.pose_array()
 
     @property
     def keyframes(self) -> list:
@@ -65,8 +64,8 @@ class RunRecord(Mapping):
 
     def pose_of(self, index: int) -> np.ndarray | None:
         """The ``(4, 4)`` pose of frame ``index``, None where it was not tracked."""
-        p = self.state.position.get(index)
-        return None if p is None else self.state.poses[p].numpy()
+        T = self.state.pose_of(index)
+        return None if T is None else T.numpy()
 
     def priors(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
         """``{frame index: (D, S)}`` ``(H, W)``: the depth prior the run computed for each

@@ -89,7 +89,7 @@ class SLAM:
     def poses(self) -> np.ndarray:
         """``(N, 4, 4)`` camera-to-world poses of the frames so far (bundle adjustment's
         refinements included once taken up)."""
-        return self.engine._pose_array().copy()
+        return self.engine.state.pose_array().copy()
 
     def _frame(self, color, depth, timestamp, pose) -> RGBDFrame:
         H, W = self.intrinsics.height, self.intrinsics.width

@@ -171,6 +171,15 @@ class RunState:
     # frame index -> its depth prior every CULL_STRIDE-th pixel (mesh.cull_frames: all)
     cull_depths: dict = field(default_factory=dict)
 
+    def pose_array(self) -> np.ndarray:
+        """``(N, 4, 4)`` float64 camera-to-world poses of the tracked frames."""
+        return torch.stack(self.poses).numpy() if self.poses else np.zeros((0, 4, 4))
+
+    def pose_of(self, index: int) -> torch.Tensor | None:
+        """The ``(4, 4)`` float64 pose of frame ``index``, None where it was not tracked."""
+        p = self.position.get(index)
+        return None if p is None else self.poses[p]
+
 
 class NeSLAM:
     """The system. ``NeSLAM(cfg).run(dataset, out_dir)`` writes a run folder, returns metrics.
@@ -359,7 +368,7 @@ class NeSLAM:
         self.front.bind(self._note, self._stage)  # a restored one comes without them
         self._resumed_at = start if resume else None
         self._next_frame, self._at_boundary = start, True
-        self.out.begin_trajectory(self.state.stamps, self._pose_array())
+        self.out.begin_trajectory(self.state.stamps, self.state.pose_array())
         self.out.write_status(status="running", pid=os.getpid(), host=socket.gethostname(),
                               frames=len(dataset), frames_done=start, dataset=self._dataset,
                               command=self.command or sys.argv, version=__version__,
@@ -540,10 +549,6 @@ class NeSLAM:
                     + (f"after fixing the fault, continue with: neslam run --resume "
                        f"{self.out.root}" if ckpt else "no checkpoint was saved yet"))
         raise error
-
-    def _pose_array(self) -> np.ndarray:
-        st = self.state
-        return torch.stack(st.poses).numpy() if st.poses else np.zeros((0, 4, 4))
 
     def _frames(self, dataset: RGBDDataset, gt: np.ndarray, start: int = 0) -> None:
         st = self.state
@@ -844,7 +849,7 @@ class NeSLAM:
     def _write_trajectory(self) -> None:
         st = self.state
         if st.poses:
-            self.out.write_trajectory(np.asarray(st.stamps), torch.stack(st.poses).numpy())
+            self.out.write_trajectory(np.asarray(st.stamps), st.pose_array())
 
     def _finish(self, dataset: RGBDDataset, gt: np.ndarray, wall: float) -> RunRecord:
         from neslam.slam.outputs import finish_run

@@ -122,15 +122,14 @@ def test_decoding_only_near_what_keyframes_saw_gives_the_same_mesh():
 def test_every_tracked_frame_decides_what_was_seen():
     # the keyframe's depth reads only the left half of the wall; a frame that was no
     # keyframe read all of it: with its view the right half stays, without it it is culled
-    from types import SimpleNamespace
-
     from neslam.slam.mesh import cull_depth, cull_views
+    from neslam.slam.system import RunState
 
     kf = keyframe()
     kf.depth[:, CAM.width // 2:] = 0.0
     full = torch.full((CAM.height, CAM.width), 2.0)
-    state = SimpleNamespace(cull_depths={0: cull_depth(kf.depth), 7: cull_depth(full)},
-                            position={0: 0, 7: 1}, poses=[torch.eye(4, dtype=torch.float64)] * 2)
+    state = RunState(cull_depths={0: cull_depth(kf.depth), 7: cull_depth(full)},
+                     position={0: 0, 7: 1}, poses=[torch.eye(4, dtype=torch.float64)] * 2)
     views = cull_views(state, CAM)
     assert len(views) == 2 and views[1].depth.shape == (8, 10)
     assert views[1].intrinsics.width == 10 and views[1].intrinsics.height == 8
@@ -144,9 +143,8 @@ def test_every_tracked_frame_decides_what_was_seen():
 
 
 def test_cull_views_follow_the_poses_the_state_holds_now():
-    from types import SimpleNamespace
-
     from neslam.slam.mesh import cull_depth, cull_views
+    from neslam.slam.system import RunState
 
     depth = torch.arange(CAM.height * CAM.width, dtype=torch.float32).reshape(CAM.height,
                                                                                 CAM.width)
@@ -155,7 +153,7 @@ def test_cull_views_follow_the_poses_the_state_holds_now():
     assert float(d[1, 1]) == float((depth[4, 4] / 1000).half())
     moved = torch.eye(4, dtype=torch.float64)
     moved[0, 3] = 0.25
-    state = SimpleNamespace(cull_depths={3: d, 9: d}, position={3: 0}, poses=[moved])
+    state = RunState(cull_depths={3: d, 9: d}, position={3: 0}, poses=[moved])
     views = cull_views(state, CAM)  # frame 9 has no pose (tracking failed): no view
     assert len(views) == 1 and views[0].pose.dtype == torch.float32
     assert float(views[0].pose[0, 3]) == 0.25
