@@ -87,6 +87,10 @@ class FieldConfig:
     max_extent: float = knob(
         100.0, "largest scene extent per axis accepted (a diverged pose fails here)", unit="m",
         lo=0, hi=1e6, lo_open=True)
+    color_min_weight: float = knob(
+        1e-4, "renders that train no map value (tracking, views, metrics) decode colour only "
+        "at samples of larger rendering weight; 0 = at every sample",
+        lo=0, hi=1)
     query_chunk: int = knob(
         16384, "points decoded per block by queries without gradients (renders, meshes)",
         lo=1, hi=10**9)

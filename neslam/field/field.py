@@ -259,8 +259,8 @@ class NeuralField(nn.Module):
         """``(N,)`` bool: the point lies in the bounds."""
         return ((x >= self._bounds[0]) & (x <= self._bounds[1])).all(dim=-1)
 
-    def query(self, x: torch.Tensor, stage: str = "fine",
-              coarse: bool = True) -> dict[str, torch.Tensor]:
+    def query(self, x: torch.Tensor, stage: str = "fine", coarse: bool = True,
+              defer_color: bool = False) -> dict[str, torch.Tensor]:
         """Decode world points ``(N, 3)``.
 
         Returns ``sdf_coarse``, ``sdf_mid``, ``sdf`` ``(N,)`` (``sdf`` = mid + fine residual
@@ -272,6 +272,9 @@ class NeuralField(nn.Module):
         With ``cfg.sdf = False`` the ``sdf*`` keys hold negated occupancy logits (positive in
         free space, zero level = occupancy 0.5) and ``occupancy_coarse``, ``occupancy_mid``,
         ``occupancy`` hold probabilities. Points outside the bounds decode as empty space.
+        ``defer_color``: a ``"color"`` query returns the colour decoder's geometry inputs
+        ``z0``, ``z1``, ``z2`` ``(N, hidden)`` instead of ``color``, for
+        :meth:`decode_color` to decode only the rows a renderer needs.
         """
         if stage not in QUERY_STAGES:
             raise ConfigError("stage", f"unknown stage {stage!r}, expected one of {QUERY_STAGES}")
@@ -281,12 +284,12 @@ class NeuralField(nn.Module):
         if x.shape[0] > chunk and not torch.is_grad_enabled():
             # blocks of cfg.query_chunk points keep the MLP activations in the CPU caches:
             # ~1.8x faster renders and meshes (no gain with gradients, which keep them all)
-            parts = [self._query(c, stage, coarse) for c in torch.split(x, chunk)]
+            parts = [self._query(c, stage, coarse, defer_color) for c in torch.split(x, chunk)]
             return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
-        return self._query(x, stage, coarse)
+        return self._query(x, stage, coarse, defer_color)
 
-    def _query(self, x: torch.Tensor, stage: str, coarse: bool = True
-               ) -> dict[str, torch.Tensor]:
+    def _query(self, x: torch.Tensor, stage: str, coarse: bool = True,
+               defer_color: bool = False) -> dict[str, torch.Tensor]:
         g, d = self.grids, self.decoders
         inside = self.inside(x)
         s_c = z0 = None
@@ -312,10 +315,19 @@ class NeuralField(nn.Module):
                 logit = torch.where(inside, v, empty)
                 out[f"sdf{k}"] = -logit
                 out[f"occupancy{k}"] = torch.sigmoid(logit)
-        if stage == "color":
+        if stage == "color" and defer_color:
+            out.update(z0=z0, z1=z1, z2=z2)
+        elif stage == "color":
             rgb = self.color_decoder(x, z0, z1, z2, g["color"](x))
             out["color"] = torch.where(inside[:, None], rgb, torch.zeros_like(rgb))
         return out
+
+    def decode_color(self, x: torch.Tensor, z0: torch.Tensor, z1: torch.Tensor,
+                     z2: torch.Tensor) -> torch.Tensor:
+        """Colour ``(N, 3)`` at points ``(N, 3)`` from a deferred query's ``z0``, ``z1``,
+        ``z2`` rows (``query(..., defer_color=True)``): what a ``"color"`` query gives."""
+        rgb = self.color_decoder(x, z0, z1, z2, self.grids["color"](x))
+        return torch.where(self.inside(x)[:, None], rgb, torch.zeros_like(rgb))
 
     def surface_color(self, x: torch.Tensor, decoder: bool = True) -> torch.Tensor:
         """Colour ``(N, 3)`` at world points ``(N, 3)`` with the geometry read, not trained:

@@ -83,7 +83,7 @@ def _compile(hidden: int) -> ctypes.CDLL | None:
             continue
         p, i, l_ = ctypes.c_void_p, ctypes.c_int, ctypes.c_long
         lib.chain_forward.argtypes = [p, l_, i, i, p, p, p, p, i, p, p, p, p]
-        lib.chain_backward.argtypes = [p, p, l_, i, p, p, i, p, p, p]
+        lib.chain_backward.argtypes = [p, p, l_, i, p, p, i, p, p, p, i, p]
         lib.tri_forward.argtypes = [p, l_, l_, l_, l_, p, l_, p]
         lib.tri_backward.argtypes = [p, l_, l_, l_, l_, p, l_, p, p, p]
         lib.hash_forward.argtypes = [p, l_, l_, i, p, p, l_, p]
@@ -182,14 +182,16 @@ class FusedChain(torch.autograd.Function):
         w = _stacked(hidden_w, head_w)
         g_out = None if g_out is None else g_out.contiguous()
         g_hl = None if g_hl is None else g_hl.contiguous()
-        gpre = head_w.new_empty(L, n, H)
-        head_w = head_w.contiguous()  # named: see _ptr
-        ctx.lib.chain_backward(_ptr(acts), _ptr(masks), n, L, _ptr(w), _ptr(head_w),
-                               head_w.shape[0], _ptr(g_out), _ptr(g_hl), _ptr(gpre))
         need = ctx.needs_input_grad
-        g_pre = None
-        if need[3]:
-            g_pre = torch.cat([gpre[0], gpre[skip]], 1) if skip > 0 else gpre[0]
+        head_w = head_w.contiguous()  # named: see _ptr
+        # a frozen chain (tracking, the geometry decoders) needs only the input's gradient
+        gpre = head_w.new_empty(L, n, H) if any(need[4:]) else None
+        g_pre = head_w.new_empty(n, 2 * H if skip > 0 else H) if need[3] else None
+        ctx.lib.chain_backward(_ptr(acts), _ptr(masks), n, L, _ptr(w), _ptr(head_w),
+                               head_w.shape[0], _ptr(g_out), _ptr(g_hl), _ptr(gpre), skip,
+                               _ptr(g_pre))
+        if gpre is None:
+            return (None, None, None, g_pre, *[None] * (len(need) - 4))
         g_b = [gpre[l].sum(0) if need[4 + l] else None for l in range(L)]
         g_w = [gpre[l].t() @ acts[l - 1] if need[3 + L + l] else None for l in range(1, L)]
         go = g_out if g_out is not None else gpre.new_zeros(n, head_w.shape[0])

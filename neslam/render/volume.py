@@ -83,9 +83,31 @@ def check_rays(origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor) -> No
 
 def query_samples(field, origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor,
                   stage: str, coarse: bool = True) -> dict[str, torch.Tensor]:
-    """``field.query`` at the ``(N, K)`` samples ``origins + t dirs``; values ``(N * K, ...)``."""
+    """``field.query`` at the ``(N, K)`` samples ``origins + t dirs``; values ``(N * K, ...)``.
+
+    A ``"color"`` query of a field with ``cfg.color_min_weight`` > 0 that trains none of its
+    values here (tracking against it, novel views, metrics) defers the colour (``points``
+    and the decoder inputs instead): :func:`composite` decodes it only at the samples that
+    carry weight, which most of a ray's samples, in free space or behind the surface, do not.
+    A render that trains the map decodes every sample: Adam scales each value's step to its
+    gradient's size, so even the faint gradients of those samples move what they touch."""
     pts = origins[:, None, :] + t[..., None] * dirs[:, None, :]
-    return field.query(pts.reshape(-1, 3), stage, coarse)
+    pts = pts.reshape(-1, 3)
+    if stage == "color" and _color_min_weight(field) > 0 and not _trains(field):
+        q = field.query(pts, stage, coarse, defer_color=True)
+        q["points"] = pts
+        return q
+    return field.query(pts, stage, coarse)
+
+
+def _color_min_weight(field) -> float:
+    cfg = getattr(field, "cfg", None)
+    return float(getattr(cfg, "color_min_weight", 0.0)) if hasattr(field, "decode_color") else 0.0
+
+
+def _trains(field) -> bool:
+    """A backward pass from this query would reach one of the field's values."""
+    return torch.is_grad_enabled() and any(p.requires_grad for p in field.parameters())
 
 
 def composite(field, q: dict, t: torch.Tensor, dirs: torch.Tensor, stage: str = "color"
@@ -117,4 +139,17 @@ def composite(field, q: dict, t: torch.Tensor, dirs: torch.Tensor, stage: str = 
         out.update(depth_coarse=depth_c, var_coarse=var_c, weights_coarse=w_c)
     if stage == "color" and "color" in q:
         out["color"] = (w[..., None] * q["color"].view(n, k, 3)).sum(1)
+    elif stage == "color" and "z0" in q:
+        out["color"] = (w[..., None] * _weighted_colors(field, q, w).view(n, k, 3)).sum(1)
     return out
+
+
+def _weighted_colors(field, q: dict, w: torch.Tensor) -> torch.Tensor:
+    """``(N * K, 3)`` colours of a deferred query ``q``: decoded where the weight ``w``
+    ``(N, K)`` exceeds ``field.cfg.color_min_weight``, zero elsewhere (those samples add at
+    most that weight each to their pixel, and no gradient)."""
+    keep = (w.detach().reshape(-1) > _color_min_weight(field)).nonzero().squeeze(1)
+    rgb = field.decode_color(*(q[key][keep] for key in ("points", "z0", "z1", "z2")))
+    full = rgb.new_zeros(w.numel(), 3)
+    # rows are distinct: a plain (deterministic) scatter, differentiable in rgb
+    return full.index_put((keep,), rgb)

@@ -49,10 +49,16 @@ class WindowPoses:
         self.shift_m = 0.0  # summed over the updates
         self.shift_deg = 0.0
 
+    @staticmethod
+    def movable(window: list) -> list[bool]:
+        """Which keyframes of ``window`` may move: all but the first frame, which fixes the
+        world frame."""
+        return [kf.index != 0 for kf in window]
+
     def begin(self, window: list) -> bool:
         """Start refining ``window`` (keyframes); False when none of them may move."""
         self._window = list(window)
-        self._free = torch.tensor([kf.index != 0 for kf in window])
+        self._free = torch.tensor(self.movable(window))
         if not bool(self._free.any()):
             self._window = []
             return False

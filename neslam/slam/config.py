@@ -267,6 +267,9 @@ class MappingConfig:
     min_valid_ratio: float = knob(
         0.02, "frames with a smaller share of valid depth are not mapped (their turn passes on)",
         lo=0, hi=1)
+    first_threads: int = knob(
+        2, "threads that each take a share of a batch of the first frame's mapping call, which "
+        "runs before tracking starts (as final_threads)", lo=1, hi=256)
     final_iters: float = knob(
         2.5, "colour-stage iterations per keyframe over all keyframes after the last frame, before "
         "the mesh and the map figures (a fixed cost per frame); 0 = none", lo=0, hi=10_000)

@@ -227,8 +227,11 @@ class Mapper:
                   if lvl in f.grids}
         groups["decoder"] = f.color_decoder_parameters()
         groups["beta"] = [f.beta]
+        # the fused step updates the map's millions of values in one pass per tensor, not in
+        # one pass per elementwise op
+        fused = self.field.bounds.device.type in ("cpu", "cuda")
         opt = torch.optim.Adam([{"params": v, "lr": 0.0, "name": k} for k, v in groups.items()],
-                               betas=(0.9, 0.999))
+                               betas=(0.9, 0.999), fused=fused)
         lrs = {
             "mid": {"mid": m.lr_mid},
             "fine": {"mid": m.lr_mid_joint, "fine": m.lr_fine, "detail": m.lr_detail},
@@ -358,7 +361,7 @@ class Mapper:
         return loss, {k: float(v.detach()) for k, v in parts.items()}, l_pose
 
     def optimize(self, window: list[Keyframe], iters: int, on_iter=None,
-                 final: bool = False) -> dict:
+                 final: bool = False, threads: int = 1) -> dict:
         """Run ``iters`` mapping iterations on ``window``; returns the last losses, with
         ``skipped_nonfinite`` (iterations whose loss was NaN / inf, not applied) and
         ``rolled_back`` (True when the map went non-finite anyway and was restored to what
@@ -371,8 +374,12 @@ class Mapper:
         in the colour stage, ``mapping.final_pixels`` rays and ``mapping.final_hole_rays`` rays
         without depth each, the geometry grids' lr scaled by ``mapping.final_geometry_lr``, no
         bundle adjustment.
+        ``threads`` > 1 (a call nothing runs beside, e.g. the first frame's): each batch is
+        split over that many threads (:meth:`_split_grads`), where no bundle adjustment runs.
         """
         if not final:
+            if threads > 1 and not (self.ba is not None and any(self.ba.movable(window))):
+                return self._pooled(window, iters, on_iter, False, threads)
             return self._optimize(window, iters, on_iter, False, None, None)
         m = self.mapping
         n = m.final_pixels or m.n_pixels
@@ -381,12 +388,18 @@ class Mapper:
             m, n_pixels=n, sdf_rays=max(m.sdf_rays * n // m.n_pixels, 1),
             eikonal_points=m.eikonal_points * n // m.n_pixels, hole_rays=m.final_hole_rays,
             surface_color_points=m.surface_color_points * n // m.n_pixels)
-        workers = self._split_workers(m.final_threads) if m.final_threads > 1 else None
-        pool = ThreadPoolExecutor(len(workers)) if workers else None
         try:
-            return self._optimize(window, iters, on_iter, True, workers, pool)
+            return self._pooled(window, iters, on_iter, True, m.final_threads)
         finally:
             self.mapping = m
+
+    def _pooled(self, window, iters: int, on_iter, final: bool, threads: int) -> dict:
+        """:meth:`_optimize` with each batch split over ``threads`` threads (1: not split)."""
+        workers = self._split_workers(threads) if threads > 1 else None
+        pool = ThreadPoolExecutor(len(workers)) if workers else None
+        try:
+            return self._optimize(window, iters, on_iter, final, workers, pool)
+        finally:
             if pool is not None:
                 pool.shutdown()
 
@@ -409,8 +422,8 @@ class Mapper:
         return workers
 
     def _split_grads(self, workers: list[Mapper], pool, rays: RayBatch, holes, params: list,
-                     surface: RayBatch | None = None):
-        """The colour-stage loss of ``rays`` split in ``len(workers)`` parts, one per thread
+                     surface: RayBatch | None = None, stage: str = "color"):
+        """The ``stage`` loss of ``rays`` split in ``len(workers)`` parts, one per thread
         (the C kernels and torch ops release the GIL), and its gradients ``params``: means
         over the parts, summed in a fixed order so a seed gives the same map twice."""
         k = len(workers)
@@ -422,7 +435,7 @@ class Mapper:
             sc = (surface.rows(slice(j * per_s, (j + 1) * per_s)) if surface is not None
                   else None)
             loss, parts, _ = workers[j]._loss(rays.rows(slice(j * per, (j + 1) * per)),
-                                              "color", False, h, sc)
+                                              stage, False, h, sc)
             if not torch.isfinite(loss):
                 return loss.detach(), parts, None
             return loss.detach(), parts, torch.autograd.grad(loss, params, allow_unused=True)
@@ -472,7 +485,7 @@ class Mapper:
                        if stage == "color" and m.surface_color_points > 0 else None)
             if workers:
                 loss, parts, grads = self._split_grads(workers, pool, rays, holes, trained,
-                                                       surface)
+                                                       surface, stage)
                 l_pose = None
             else:
                 loss, parts, l_pose = self._loss(rays, stage, use_ba, holes, surface)

@@ -286,7 +286,9 @@ class NeSLAM:
                 if done in stops:
                     self._publish((kf.index, done), copy.deepcopy(self.field), None)
 
-        parts = self.mapper.optimize(window, iters, on_iter)
+        # the first call runs before tracking starts: nothing else needs the cores
+        parts = self.mapper.optimize(window, iters, on_iter,
+                                     threads=m.first_threads if first else 1)
         if parts.get("rolled_back"):
             self._note(f"frame {kf.index}: the map went non-finite while mapping; this mapping "
                        f"call was rolled back")

@@ -164,11 +164,13 @@ def test_hash_grid_matches_torch_values_and_gradients():
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
-def test_frozen_skip_mlp_keeps_masks_only_and_matches_torch():
+@pytest.mark.parametrize("skip", [2, -1])
+def test_frozen_skip_mlp_keeps_masks_only_and_matches_torch(skip):
     """Frozen decoders (tracking, the geometry decoders in mapping) keep just the units'
-    masks for the backward pass: the input gradient is the same."""
+    masks for the backward pass, and their backward writes only the input's gradient (with
+    and without a skip layer's columns): the input gradient is the same."""
     torch.manual_seed(3)
-    ref = SkipMLP(64, 32, 5, 2, 1, kernel="torch").requires_grad_(False)
+    ref = SkipMLP(64, 32, 5, skip, 1, kernel="torch").requires_grad_(False)
     fast = copy.deepcopy(ref)
     fast.kernel = "auto"
     x = torch.randn(501, 64, requires_grad=True)

@@ -133,3 +133,44 @@ def test_neural_field_render_and_stage_gradients():
     assert field.grids["mid"].feat.grad is not None
     assert field.grids["mid"].feat.grad.abs().sum() > 0
     assert field.grids["fine"].feat.grad is None
+
+
+def test_deferred_color_decodes_only_samples_with_weight():
+    """``field.color_min_weight``: a render that trains no map value (tracking's, novel
+    views) decodes colour only where the weight exceeds it, which is the full render with the
+    other samples' colour set to zero, within the bound it states; a render that trains the
+    map, or a threshold of 0, decodes every sample."""
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    field = NeuralField(FieldConfig(grid_init_std=0.5, beta_init=0.02, color_min_weight=0.0),
+                        torch.tensor([[-1.0, -1, -1], [1, 1, 3]]))
+    o, d = _rays(64, 0.3)
+    t = sample_along_rays(torch.full((64,), 0.1), torch.full((64,), 3.0), 32, 16,
+                          torch.full((64,), 1.5), torch.full((64,), 0.05),
+                          generator=torch.Generator().manual_seed(0))
+    full = render_rays(field, o, d, t, "color")
+    pts = (o[:, None] + t[..., None] * d[:, None]).reshape(-1, 3)
+    rgb = field.query(pts, "color")["color"].view(64, 48, 3)
+    field.cfg = replace(field.cfg, color_min_weight=0.01)
+    trained = render_rays(field, o, d, t, "color")  # the map's values require grad here
+    torch.testing.assert_close(trained["color"], full["color"], rtol=0, atol=0)
+    o = o.clone().requires_grad_(True)
+    with field.frozen():
+        part = render_rays(field, o, d, t, "color")
+    w = full["weights"]
+    kept = w > 0.01
+    assert 0.01 < kept.float().mean() < 0.9  # the threshold drops some samples, not all
+    ref = (w[..., None] * rgb * kept[..., None]).sum(1)
+    torch.testing.assert_close(part["color"], ref, rtol=1e-5, atol=1e-6)
+    bound = (w * ~kept).sum(-1)
+    gap = (full["color"] - part["color"]).abs().amax(-1)
+    assert (gap <= bound + 1e-6).all() and gap.amax() > 0
+    for k in ("depth", "var", "depth_coarse"):
+        torch.testing.assert_close(part[k], full[k], rtol=0, atol=0)
+    # the pose's gradient (here the ray origins') flows through the decoded rows
+    (g,) = torch.autograd.grad(part["color"].sum(), o)
+    assert torch.isfinite(g).all() and g.abs().sum() > 0
+    with torch.no_grad():
+        torch.testing.assert_close(render_rays(field, o, d, t, "color")["color"],
+                                   part["color"].detach())

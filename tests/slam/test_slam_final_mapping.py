@@ -63,6 +63,28 @@ def test_final_pass_is_all_colour_stage_at_its_own_batch_and_leaves_the_stats(
     assert mapper.stats.iters == 5
 
 
+def test_a_threaded_window_call_splits_every_stage_unless_poses_move(
+        two_keyframes, fast_cfg, monkeypatch):
+    """``optimize(threads=2)`` (the first frame's call): each stage's batch in halves, the
+    stats counted as a window call; with bundle adjustment over a window that may move, one
+    thread (the split pass has no pose gradient)."""
+    _, field, kfs = two_keyframes
+    cfg = fast_cfg("mapping.n_pixels=128", "mapping.sdf_rays=256")
+    mapper = Mapper.from_config(copy.deepcopy(field), cfg, 0)
+    calls = _spy(monkeypatch)
+    mapper.optimize(kfs, 5, threads=2)
+    assert [c[0] for c in calls] == ["mid"] * 4 + ["fine"] * 2 + ["color"] * 4
+    assert {c[1:] for c in calls} == {(128, 64)}
+    assert mapper.stats.iters == 5 and mapper.stats.calls == 1
+    calls.clear()
+    ba = Mapper.from_config(copy.deepcopy(field), fast_cfg("mapping.n_pixels=128",
+                                                           "mapping.sdf_rays=256",
+                                                           "mapping.pose_lr=0.001"), 0)
+    assert any(ba.ba.movable(kfs))
+    ba.optimize(kfs, 5, threads=2)
+    assert {c[1:] for c in calls} == {(256, 128)} and len(calls) == 5
+
+
 @pytest.mark.parametrize("geometry_lr", [0.0, 0.1])
 def test_final_pass_scales_only_the_geometry_grids_lr(two_keyframes, fast_cfg, geometry_lr):
     _, field, kfs = two_keyframes

@@ -43,6 +43,7 @@ field:
   margin: 0.5
   bounds_step: 0.5
   max_extent: 100.0
+  color_min_weight: 0.0001
   query_chunk: 16384
   kernel: auto
   seed: 0
@@ -159,6 +160,7 @@ mapping:
   min_render_std: 0.05
   bounds_margin: 0.5
   min_valid_ratio: 0.02
+  first_threads: 2
   final_iters: 2.5  # per keyframe, after the last frame, over all of them (colour stage)
   final_pixels: 1024
   final_hole_rays: 256

@@ -84,10 +84,13 @@ void chain_forward(const float *pre, long n, int L, int skip, const float *b, co
 
 /* acts or masks (L, n, H) from chain_forward (one of them, the other 0), w (L-1, H, H) with
  * w[l-1][j][i] = W_l[j][i], wh (O, H); g_out (n, O) or 0, g_hl (n, H) or 0 -> gpre (L, n, H):
- * gradient of each layer's pre-activation. */
+ * gradient of each layer's pre-activation (or 0), and g_in (n, H or 2H) (or 0): the gradient
+ * of chain_forward's pre, layer 0's columns then the skip layer's (all a frozen decoder's
+ * backward needs, without the other layers' stores or a later copy). */
 void chain_backward(const float *acts, const unsigned char *masks, long n, int L,
                     const float *w, const float *wh, int O, const float *g_out,
-                    const float *g_hl, float *gpre) {
+                    const float *g_hl, float *gpre, int skip, float *g_in) {
+    const int ldi = skip > 0 ? 2 * H : H;
     float g[P][H], gp[P][H];
     for (long s = 0; s < n; s += P) {
         const int np = n - s < P ? (int)(n - s) : P;
@@ -108,8 +111,12 @@ void chain_backward(const float *acts, const unsigned char *masks, long n, int L
                 else
                     for (int j = 0; j < H; j++) gp[p][j] = acts[r * H + j] > 0.f ? g[p][j] : 0.f;
             }
-            for (int p = 0; p < np; p++)
-                for (int j = 0; j < H; j++) gpre[((long)l * n + s + p) * H + j] = gp[p][j];
+            if (gpre)
+                for (int p = 0; p < np; p++)
+                    for (int j = 0; j < H; j++) gpre[((long)l * n + s + p) * H + j] = gp[p][j];
+            if (g_in && (l == 0 || l == skip))
+                for (int p = 0; p < np; p++)
+                    for (int j = 0; j < H; j++) g_in[(s + p) * ldi + (l ? H : 0) + j] = gp[p][j];
             if (l == 0) break;
             const float *wl = w + (long)(l - 1) * H * H;
             for (int p = 0; p < P; p++)
