@@ -5,6 +5,7 @@ dataset: synthetic
 tracking:
   motion_prior: odometry  # start each frame from OpenCV RGB-D odometry
   keypoint_solver: gauss_newton  # keypoint frames: three Gauss-Newton steps, not 8 Adam steps
+  lr: 0.00025  # Adam walks a pose ~lr per step along a faint bias of the map's loss (as TUM's)
 mapping:
   window: 5
   surface_color_points: 4096  # colour at the observed surface; consistent colour across views
