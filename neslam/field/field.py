@@ -318,16 +318,17 @@ class NeuralField(nn.Module):
         if stage == "color" and defer_color:
             out.update(z0=z0, z1=z1, z2=z2)
         elif stage == "color":
-            rgb = self.color_decoder(x, z0, z1, z2, g["color"](x))
-            out["color"] = torch.where(inside[:, None], rgb, torch.zeros_like(rgb))
+            out["color"] = self.decode_color(x, z0, z1, z2, inside)
         return out
 
     def decode_color(self, x: torch.Tensor, z0: torch.Tensor, z1: torch.Tensor,
-                     z2: torch.Tensor) -> torch.Tensor:
-        """Colour ``(N, 3)`` at points ``(N, 3)`` from a deferred query's ``z0``, ``z1``,
-        ``z2`` rows (``query(..., defer_color=True)``): what a ``"color"`` query gives."""
+                     z2: torch.Tensor, inside: torch.Tensor | None = None) -> torch.Tensor:
+        """Colour ``(N, 3)`` at points ``(N, 3)`` from the geometry decoders' ``z0``, ``z1``,
+        ``z2`` rows, e.g. of a deferred query (``query(..., defer_color=True)``): what a
+        ``"color"`` query gives. ``inside``: :meth:`inside` of ``x``, when already known."""
         rgb = self.color_decoder(x, z0, z1, z2, self.grids["color"](x))
-        return torch.where(self.inside(x)[:, None], rgb, torch.zeros_like(rgb))
+        inside = self.inside(x) if inside is None else inside
+        return torch.where(inside[:, None], rgb, torch.zeros_like(rgb))
 
     def surface_color(self, x: torch.Tensor, decoder: bool = True) -> torch.Tensor:
         """Colour ``(N, 3)`` at world points ``(N, 3)`` with the geometry read, not trained:

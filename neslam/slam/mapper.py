@@ -378,9 +378,8 @@ class Mapper:
         split over that many threads (:meth:`_split_grads`), where no bundle adjustment runs.
         """
         if not final:
-            if threads > 1 and not (self.ba is not None and any(self.ba.movable(window))):
-                return self._pooled(window, iters, on_iter, False, threads)
-            return self._optimize(window, iters, on_iter, False, None, None)
+            moves = self.ba is not None and any(self.ba.movable(window))
+            return self._pooled(window, iters, on_iter, False, 1 if moves else threads)
         m = self.mapping
         n = m.final_pixels or m.n_pixels
         # the batch sizes are read from the config in _loss: a scaled copy for this call
