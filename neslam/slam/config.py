@@ -226,7 +226,9 @@ class MappingConfig:
         0.002, "Adam lr of the geometry detail hash (field.detail_levels > 0)", lo=0, hi=10)
     lr_color: float = knob(0.05, "Adam lr of the colour grid / hash table", lo=0, hi=10)
     lr_decoder: float = knob(0.005, "Adam lr of the colour decoder", lo=0, hi=10)
-    lr_beta: float = knob(0.005, "Adam lr of VolSDF's beta; 0 = keep field.beta_init", lo=0, hi=10)
+    lr_beta: float = knob(
+        0.0, "Adam lr of VolSDF's beta; 0 = keep field.beta_init (a learned beta grows)", lo=0,
+        hi=10)
     pose_lr: float = knob(
         0.0, "bundle adjustment: Adam lr of the window's keyframe poses; 0 = off", lo=0, hi=1)
     color_weight: float = knob(0.3, "lambda_c: colour loss weight", lo=0, hi=100)

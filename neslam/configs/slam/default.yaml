@@ -140,7 +140,7 @@ mapping:
   lr_detail: 0.002
   lr_color: 0.05
   lr_decoder: 0.005
-  lr_beta: 0.005
+  lr_beta: 0.0  # a learned beta grows to 2.5-4 cm: the render then lies behind the surface
   pose_lr: 0.0  # bundle adjustment of the window's keyframe poses; 0 = off
   color_weight: 0.3
   eikonal_weight: 0.1

@@ -2,6 +2,8 @@
 # What each value scored is in docs/measurements.md ("Preset synthetic").
 inherit: default.yaml
 dataset: synthetic
+field:
+  beta_init: 0.01  # kept fixed (mapping.lr_beta 0): a learned one grew to 2.5 cm here
 tracking:
   motion_prior: odometry  # start each frame from OpenCV RGB-D odometry
   keypoint_solver: gauss_newton  # keypoint frames: three Gauss-Newton steps, not 8 Adam steps

@@ -12,4 +12,3 @@ tracking:
   color_weight: 0.0  # auto-exposed colour, taken a few ms before its depth frame
 mapping:
   window: 10  # large real scenes: ten active frames (Sec. IV-A)
-  lr_beta: 0.0  # a learned beta walks to 3-4 cm and pulls tracked poses forward
