@@ -350,11 +350,12 @@ def test_end_to_end_bounds_on_ate_and_the_map(tiny_room, fast_cfg, tmp_path):
     must beat a camera that never moves by far, and the map rendered alone must be close to
     the room. Throwing the tracked pose away (tracking.iters=0) fails both bounds. Three seeds:
     on 8 frames of 80x60 one seed's ATE ratio ranges 0.19-0.59 (measured), so the median is
-    bounded."""
+    bounded. VolSDF beta is the synthetic preset's, as this is a synthetic room."""
     ratios = []
     for seed in (0, 1, 2):
         cfg = fast_cfg("mode=sequential", "dataset=synthetic", "tracking.motion_prior=velocity",
-                       "output.mesh_views=0", "output.n_renders=0", f"seed={seed}")
+                       "field.beta_init=0.01", "output.mesh_views=0", "output.n_renders=0",
+                       f"seed={seed}")
         m = NeSLAM(cfg).run(open_dataset(tiny_room), tmp_path / f"r{seed}")
         t, img = m["trajectory"], m["image"]
         ratios.append(t["ate_rmse_cm"] / t["static_ate_cm"])
