@@ -50,7 +50,7 @@ from neslam.geometry.projection import (
     world_to_pixels,
 )
 from neslam.geometry.raycast import cast_mesh, make_intersector, render_mesh_depth
-from neslam.geometry.visibility import depth_visibility, nearest_depth
+from neslam.geometry.visibility import depth_agreement, depth_visibility, nearest_depth
 from neslam.geometry.warp import (
     depth_consistency,
     reproject_depth,
@@ -62,7 +62,7 @@ from neslam.geometry.warp import (
 __all__ = [
     "Intrinsics", "PRESETS", "PoseParameter", "apply_similarity", "backproject_depth",
     "cast_mesh", "compose", "convert_camera_convention", "depth_consistency",
-    "depth_to_world_points", "depth_visibility", "nearest_depth",
+    "depth_to_world_points", "depth_agreement", "depth_visibility", "nearest_depth",
     "horn", "ransac_rigid", "in_frustum", "is_valid_pose", "look_at", "make_intersector",
     "make_pose",
     "matrix_to_quat_xyzw", "matrix_to_tum", "orthonormalize", "pixel_grid", "pixel_rays",

@@ -65,3 +65,48 @@ def depth_visibility(points: torch.Tensor, poses: torch.Tensor, depths: torch.Te
             seen[s:s + chunk] |= ok & (dp > 0) & (z <= dp + behind_tol)
             bad[s:s + chunk] |= ok & (r > 0) & (z < r - front_tol)
     return seen, bad
+
+
+@torch.no_grad()
+def depth_agreement(points: torch.Tensor, poses: torch.Tensor, depths: torch.Tensor,
+                    intrinsics: Intrinsics, tol: float = 0.05,
+                    chunk: int = 200_000) -> torch.Tensor:
+    """How many views put each point in front of, at, or behind their depth reading.
+
+    A view counts when the point projects inside its image, in front of the camera, onto a
+    pixel with a reading ``d``; the point's depth ``z`` there is *free* (``z < d - tol``: the
+    camera looked through it), *surface* (``|z - d| <= tol``) or *behind* (``z > d + tol``).
+    A point free in one view and on the surface in another marks views that disagree.
+
+    Args:
+        points: ``(N, 3)`` world points.
+        poses: ``(F, 4, 4)`` camera-to-world poses.
+        depths: ``(F, H, W)`` depth in metres (0 = no reading), of ``intrinsics``' size.
+
+    Returns:
+        ``(N, 3)`` int64 counts of views: free, surface, behind.
+    """
+    if points.dim() != 2 or points.shape[-1] != 3:
+        raise ShapeError(f"points must be (N, 3), got {tuple(points.shape)}")
+    if poses.dim() != 3 or poses.shape[1:] != (4, 4) or depths.dim() != 3 \
+            or depths.shape[0] != poses.shape[0]:
+        raise ShapeError(f"poses (F, 4, 4) and depths (F, H, W) must match, got "
+                         f"{tuple(poses.shape)} and {tuple(depths.shape)}")
+    H, W = intrinsics.height, intrinsics.width
+    if tuple(depths.shape[1:]) != (H, W):
+        raise ShapeError(f"depths are {tuple(depths.shape[1:])}, intrinsics {(H, W)}")
+    K = intrinsics.matrix_tensor(points.device, points.dtype)
+    counts = torch.zeros(points.shape[0], 3, dtype=torch.long, device=points.device)
+    for T, d in zip(poses.to(points), depths.to(points)):
+        for s in range(0, points.shape[0], chunk):
+            uv, z = world_to_pixels(points[None, s:s + chunk], K, T[None])
+            uv, z = uv[0], z[0]
+            u = uv[:, 0].round().long().clamp(0, W - 1)
+            v = uv[:, 1].round().long().clamp(0, H - 1)
+            dp = d[v, u]
+            ok = in_frustum(uv, z, W, H) & torch.isfinite(dp) & (dp > 0)
+            r = z - dp
+            counts[s:s + chunk, 0] += (ok & (r < -tol)).long()
+            counts[s:s + chunk, 1] += (ok & (r.abs() <= tol)).long()
+            counts[s:s + chunk, 2] += (ok & (r > tol)).long()
+    return counts

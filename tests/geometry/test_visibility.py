@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from neslam.errors import ShapeError
-from neslam.geometry import Intrinsics, depth_visibility, look_at, nearest_depth
+from neslam.geometry import Intrinsics, depth_agreement, depth_visibility, look_at, nearest_depth
 
 CAM = Intrinsics(40.0, 40.0, 19.5, 14.5, 40, 30)
 
@@ -64,3 +64,51 @@ def test_any_view_decides_and_shapes_are_checked():
         depth_visibility(torch.zeros(1, 3), poses, depth[:1], CAM)
     with pytest.raises(ShapeError):
         depth_visibility(torch.zeros(1, 3), poses, depth[:, :10], CAM)
+
+
+def test_depth_agreement_against_a_wall_and_a_view_that_sees_past_it():
+    # view 0: a wall at 2 m; view 1: the same camera moved 1 m back, so the wall reads 3 m
+    # and the points' depths there are 1 m more; view 2 has no reading at all
+    poses = torch.eye(4).repeat(3, 1, 1)
+    poses[1, 2, 3] = -1.0
+    depth = torch.stack([torch.full((30, 40), 2.0), torch.full((30, 40), 3.0),
+                         torch.zeros(30, 40)])
+    pts = torch.tensor([[0.0, 0.0, 1.5], [0.0, 0.0, 2.03], [0.0, 0.0, 2.4], [5.0, 0.0, 1.0]])
+    c = depth_agreement(pts, poses, depth, CAM, tol=0.05)
+    assert c.tolist() == [[2, 0, 0], [0, 2, 0], [0, 0, 2], [0, 0, 0]]
+    # a surface where one view saw free space: the second view's wall moved 20 cm back
+    depth[1] = 3.2
+    c = depth_agreement(pts[1:2], poses, depth, CAM, tol=0.05)
+    assert c.tolist() == [[1, 1, 0]]
+    with pytest.raises(ShapeError):
+        depth_agreement(pts, poses[:2], depth, CAM)
+
+
+def test_depth_agreement_matches_a_brute_force_projection():
+    g = torch.Generator().manual_seed(1)
+    poses = torch.stack([torch.from_numpy(look_at([0.3 * k, 0.1, -1.0], [0.0, 0.0, 0.0],
+                                                  up=(0.0, -1.0, 0.0))).float()
+                         for k in range(3)])
+    depth = 1.0 + torch.rand(3, 30, 40, generator=g) * 2
+    depth[torch.rand(3, 30, 40, generator=g) < 0.2] = 0
+    pts = torch.rand(200, 3, generator=g) * 2 - 1
+    got = depth_agreement(pts, poses, depth, CAM, tol=0.1)
+    K = CAM.matrix_tensor("cpu", torch.float32)
+    want = torch.zeros_like(got)
+    for f in range(3):
+        Tcw = torch.linalg.inv(poses[f])
+        for i, p in enumerate(pts):
+            q = Tcw[:3, :3] @ p + Tcw[:3, 3]
+            if q[2] <= 1e-3:
+                continue
+            u = (K[0, 0] * q[0] / q[2] + K[0, 2]).item()
+            v = (K[1, 1] * q[1] / q[2] + K[1, 2]).item()
+            if not (-0.5 <= u <= 39.5 and -0.5 <= v <= 29.5):
+                continue
+            d = depth[f, min(max(round(v), 0), 29), min(max(round(u), 0), 39)].item()
+            if d <= 0:
+                continue
+            r = q[2].item() - d
+            want[i, 0 if r < -0.1 else (1 if abs(r) <= 0.1 else 2)] += 1
+    assert torch.equal(got, want)
+    assert got.sum() > 50  # the views do see the points

@@ -406,3 +406,26 @@ def test_color_capacity_benchmark_trains_a_fresh_colour_field(seq_run, tmp_path)
                for s in (0, 40))
     assert r40["train_psnr_db"] > r0["train_psnr_db"] + 1.0  # training the fresh field helps
     assert np.isfinite(r40["held_psnr_db"])
+
+
+def test_render_errors_benchmark_splits_the_runs_own_depth_l1(seq_run, tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "render_errors.py"
+    spec = importlib.util.spec_from_file_location("render_errors", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out, _, _ = seq_run
+    assert bench.main([str(out), "--out", str(tmp_path / "re")]) == 0
+    res = json.loads((tmp_path / "re" / "results.json").read_text())
+    on_disk = json.loads((out / "metrics.json").read_text())["image"]
+    b = res["breakdown"]
+    # the same views and pixels as the finish: its figure again, and the parts add up to it
+    assert b["depth_l1_cm"] == pytest.approx(on_disk["depth_l1_cm"], rel=1e-6)
+    assert sum(r["pixels_pct"] for r in b["bands"]) == pytest.approx(100.0)
+    assert sum(r["error_share_pct"] for r in b["bands"]) == pytest.approx(100.0)
+    assert b["bands"][-1]["to_m"] is None and b["bands"][-2]["to_m"] <= b["bands"][-1]["from_m"]
+    k = res["front_points"]
+    assert k["disagree_pct"] + k["free_only_pct"] + k["unseen_pct"] <= 100.0 + 1e-6
+    assert (tmp_path / "re" / "results.md").read_text().startswith("# Honest Depth L1")

@@ -12,3 +12,5 @@ mapping:
   window: 5
   surface_color_points: 4096  # colour at the observed surface; consistent colour across views
   surface_color_weight: 0.15
+mesh:
+  cull_frames: all  # every tracked frame decides what was seen: its completion is true surface here
