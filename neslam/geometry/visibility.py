@@ -30,6 +30,21 @@ def nearest_depth(depth: torch.Tensor, window: int = 3) -> torch.Tensor:
     return torch.where(m < big, m, torch.zeros_like(m))
 
 
+def _check_views(points, poses, depths, intrinsics: Intrinsics) -> tuple[int, int]:
+    """Raise ShapeError unless points are ``(N, 3)``, poses ``(F, 4, 4)`` and depths
+    ``(F, H, W)`` of the intrinsics' size; returns ``(H, W)``."""
+    if points.dim() != 2 or points.shape[-1] != 3:
+        raise ShapeError(f"points must be (N, 3), got {tuple(points.shape)}")
+    if poses.dim() != 3 or poses.shape[1:] != (4, 4) or depths.dim() != 3 \
+            or depths.shape[0] != poses.shape[0]:
+        raise ShapeError(f"poses (F, 4, 4) and depths (F, H, W) must match, got "
+                         f"{tuple(poses.shape)} and {tuple(depths.shape)}")
+    H, W = intrinsics.height, intrinsics.width
+    if tuple(depths.shape[1:]) != (H, W):
+        raise ShapeError(f"depths are {tuple(depths.shape[1:])}, intrinsics {(H, W)}")
+    return H, W
+
+
 @torch.no_grad()
 def depth_visibility(points: torch.Tensor, poses: torch.Tensor, depths: torch.Tensor,
                      intrinsics: Intrinsics, behind_tol: float = 0.1, front_tol: float = 0.05,
@@ -41,15 +56,7 @@ def depth_visibility(points: torch.Tensor, poses: torch.Tensor, depths: torch.Te
         poses: ``(F, 4, 4)`` camera-to-world poses.
         depths: ``(F, H, W)`` depth in metres (0 = no reading), of ``intrinsics``' size.
     """
-    if points.dim() != 2 or points.shape[-1] != 3:
-        raise ShapeError(f"points must be (N, 3), got {tuple(points.shape)}")
-    if poses.dim() != 3 or poses.shape[1:] != (4, 4) or depths.dim() != 3 \
-            or depths.shape[0] != poses.shape[0]:
-        raise ShapeError(f"poses (F, 4, 4) and depths (F, H, W) must match, got "
-                         f"{tuple(poses.shape)} and {tuple(depths.shape)}")
-    H, W = intrinsics.height, intrinsics.width
-    if tuple(depths.shape[1:]) != (H, W):
-        raise ShapeError(f"depths are {tuple(depths.shape[1:])}, intrinsics {(H, W)}")
+    H, W = _check_views(points, poses, depths, intrinsics)
     K = intrinsics.matrix_tensor(points.device, points.dtype)
     seen = torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
     bad = torch.zeros_like(seen)
@@ -86,15 +93,7 @@ def depth_agreement(points: torch.Tensor, poses: torch.Tensor, depths: torch.Ten
     Returns:
         ``(N, 3)`` int64 counts of views: free, surface, behind.
     """
-    if points.dim() != 2 or points.shape[-1] != 3:
-        raise ShapeError(f"points must be (N, 3), got {tuple(points.shape)}")
-    if poses.dim() != 3 or poses.shape[1:] != (4, 4) or depths.dim() != 3 \
-            or depths.shape[0] != poses.shape[0]:
-        raise ShapeError(f"poses (F, 4, 4) and depths (F, H, W) must match, got "
-                         f"{tuple(poses.shape)} and {tuple(depths.shape)}")
-    H, W = intrinsics.height, intrinsics.width
-    if tuple(depths.shape[1:]) != (H, W):
-        raise ShapeError(f"depths are {tuple(depths.shape[1:])}, intrinsics {(H, W)}")
+    H, W = _check_views(points, poses, depths, intrinsics)
     K = intrinsics.matrix_tensor(points.device, points.dtype)
     counts = torch.zeros(points.shape[0], 3, dtype=torch.long, device=points.device)
     for T, d in zip(poses.to(points), depths.to(points)):

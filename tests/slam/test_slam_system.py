@@ -390,14 +390,20 @@ def test_run_returns_a_record_that_the_finish_reads_alone(seq_run, tmp_path):
     assert again["mapping"]["keyframes"] == on_disk["mapping"]["keyframes"]
 
 
-def test_color_capacity_benchmark_trains_a_fresh_colour_field(seq_run, tmp_path):
+def load_benchmark(name: str):
+    """The module of ``benchmarks/<name>.py`` (benchmarks are scripts, not a package)."""
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "color_capacity.py"
-    spec = importlib.util.spec_from_file_location("color_capacity", path)
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
+    return bench
+
+
+def test_color_capacity_benchmark_trains_a_fresh_colour_field(seq_run, tmp_path):
+    bench = load_benchmark("color_capacity")
     out, _, _ = seq_run
     for steps in (0, 40):
         assert bench.main([str(out), "base:", "--steps", str(steps), "--points", "512",
@@ -409,13 +415,7 @@ def test_color_capacity_benchmark_trains_a_fresh_colour_field(seq_run, tmp_path)
 
 
 def test_render_errors_benchmark_splits_the_runs_own_depth_l1(seq_run, tmp_path):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "render_errors.py"
-    spec = importlib.util.spec_from_file_location("render_errors", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("render_errors")
     out, _, _ = seq_run
     assert bench.main([str(out), "--out", str(tmp_path / "re")]) == 0
     res = json.loads((tmp_path / "re" / "results.json").read_text())
