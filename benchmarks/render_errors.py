@@ -33,15 +33,16 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+
 def view_errors(ev, T: np.ndarray, frame, step: int):
     """Rendered minus reference depth (m) on the pixels with a reference, those references,
     and the rendered points ``(P, 3)`` of those pixels (world frame)."""
     from neslam.geometry import depth_to_world_points
+    from neslam.slam.map_eval import eval_pixels
 
     out = ev.render(T, frame.intrinsics)
-    o = step // 2
     ref = frame.depth_clean if frame.depth_clean is not None else frame.depth
-    ref = np.nan_to_num(np.asarray(ref, dtype=np.float64))[o::step, o::step]
+    ref = eval_pixels(np.nan_to_num(np.asarray(ref, dtype=np.float64)), step)
     have = ref > 0
     K = frame.intrinsics.subsample(step).matrix_tensor("cpu", torch.float64)
     d = torch.from_numpy(out["depth"])[None, None]

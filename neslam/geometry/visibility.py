@@ -45,6 +45,16 @@ def _check_views(points, poses, depths, intrinsics: Intrinsics) -> tuple[int, in
     return H, W
 
 
+def _pixels_in_view(points: torch.Tensor, K: torch.Tensor, T: torch.Tensor, W: int, H: int):
+    """Points ``(P, 3)`` in view ``T (4, 4)``: inside the image and in front (``(P,)`` bool),
+    their depth ``z (P,)`` and nearest pixel ``u, v (P,)`` (clamped to the image)."""
+    uv, z = world_to_pixels(points[None], K, T[None])
+    uv, z = uv[0], z[0]
+    u = uv[:, 0].round().long().clamp(0, W - 1)
+    v = uv[:, 1].round().long().clamp(0, H - 1)
+    return in_frustum(uv, z, W, H), z, u, v
+
+
 @torch.no_grad()
 def depth_visibility(points: torch.Tensor, poses: torch.Tensor, depths: torch.Tensor,
                      intrinsics: Intrinsics, behind_tol: float = 0.1, front_tol: float = 0.05,
@@ -63,11 +73,7 @@ def depth_visibility(points: torch.Tensor, poses: torch.Tensor, depths: torch.Te
     for T, d in zip(poses.to(points), depths.to(points)):
         ref = nearest_depth(d, window)
         for s in range(0, points.shape[0], chunk):
-            uv, z = world_to_pixels(points[None, s:s + chunk], K, T[None])
-            uv, z = uv[0], z[0]
-            ok = in_frustum(uv, z, W, H)
-            u = uv[:, 0].round().long().clamp(0, W - 1)
-            v = uv[:, 1].round().long().clamp(0, H - 1)
+            ok, z, u, v = _pixels_in_view(points[s:s + chunk], K, T, W, H)
             dp, r = d[v, u], ref[v, u]
             seen[s:s + chunk] |= ok & (dp > 0) & (z <= dp + behind_tol)
             bad[s:s + chunk] |= ok & (r > 0) & (z < r - front_tol)
@@ -98,12 +104,9 @@ def depth_agreement(points: torch.Tensor, poses: torch.Tensor, depths: torch.Ten
     counts = torch.zeros(points.shape[0], 3, dtype=torch.long, device=points.device)
     for T, d in zip(poses.to(points), depths.to(points)):
         for s in range(0, points.shape[0], chunk):
-            uv, z = world_to_pixels(points[None, s:s + chunk], K, T[None])
-            uv, z = uv[0], z[0]
-            u = uv[:, 0].round().long().clamp(0, W - 1)
-            v = uv[:, 1].round().long().clamp(0, H - 1)
+            ok, z, u, v = _pixels_in_view(points[s:s + chunk], K, T, W, H)
             dp = d[v, u]
-            ok = in_frustum(uv, z, W, H) & torch.isfinite(dp) & (dp > 0)
+            ok = ok & torch.isfinite(dp) & (dp > 0)
             r = z - dp
             counts[s:s + chunk, 0] += (ok & (r < -tol)).long()
             counts[s:s + chunk, 1] += (ok & (r.abs() <= tol)).long()

@@ -29,6 +29,13 @@ def eval_indices(indices: list[int], n: int) -> list[int]:
     return sorted({indices[p] for p in pos})
 
 
+def eval_pixels(img, step: int) -> np.ndarray:
+    """The pixels of ``(H, W, ...)`` that a view is scored on: every ``step``-th, from the
+    centre of the first ``step x step`` cell (the pixels of ``Intrinsics.subsample(step)``)."""
+    o = step // 2
+    return np.asarray(img)[o::step, o::step]
+
+
 def _abs_err_cm(pred: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
     """Summed |pred - ref| (cm) over ``mask`` and its pixel count."""
     return float(np.abs(pred[mask] - ref[mask]).sum() * 100.0), int(mask.sum())
@@ -71,12 +78,12 @@ class MapEvaluator:
         without a field). ``rendered``: this view's :meth:`render`, when already made.
         ``image_mask (H, W)``: PSNR only over the pixels that hold image (the undistorted
         image's border holds none)."""
-        s, o = self.step, self.step // 2
+        s = self.step
         intr = intrinsics.subsample(s)
-        col = np.asarray(color, dtype=np.float64)[o::s, o::s]
+        col = eval_pixels(np.asarray(color, dtype=np.float64), s)
         shows = (np.ones(col.shape[:2], bool) if image_mask is None
-                 else np.asarray(image_mask, dtype=bool)[o::s, o::s])
-        ref = np.nan_to_num(np.asarray(ref_depth, dtype=np.float64))[o::s, o::s]
+                 else eval_pixels(np.asarray(image_mask, dtype=bool), s))
+        ref = eval_pixels(np.nan_to_num(np.asarray(ref_depth, dtype=np.float64)), s)
         have = ref > 0
         self.sums["ref"] += int(have.sum())
         out: dict = {}
