@@ -10,7 +10,15 @@ reports, against the clean depth:
 * calibration of S: fraction of pixels with |D - D_gt| < S and < 2 S (68 % / 95 % ideal);
 * inference ms per frame (median, this machine, ``--threads``).
 
+``--real DATA...`` scores real recordings the same way against their TSDF pseudo-GT depth
+(:mod:`neslam.nets.pseudo_depth`, fused at the ground-truth poses); the input is the
+sensor's own depth. With ``--online-lr`` each real recording is scored a second time with
+the online update on: after predicting a frame the net takes one Adam step on that frame's
+Gaussian NLL against its own sensor depth (the only target there is without a map; in SLAM
+the target is the map's rendered depth).
+
     python benchmarks/depth_completion_benchmark.py [--scenes 3 --views 8 --weights W]
+        [--real ../shared/data/tum_fr1_rpy_mid --online-lr 1e-5]
 
 Prints a table and writes ``runs/depth_benchmark/depth_completion.json`` (atomically).
 """
@@ -22,6 +30,7 @@ import json
 import os
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -33,6 +42,7 @@ from neslam.data.synth import NOISE_PRESETS, add_depth_noise
 from neslam.nets import LearnedDepthPrior
 from neslam.nets.depth_completion import DepthCompletionNet
 from neslam.nets.depth_data import render_scene
+from neslam.nets.pseudo_depth import load_or_make
 
 BENCH_SEED0 = 950  # training uses 100.., validation 900..
 
@@ -67,16 +77,19 @@ def pool(acc: dict) -> dict:
     return out
 
 
-def run_preset(prior, frames, preset: str, seed: int) -> dict:
-    params = NOISE_PRESETS[preset]
+def score_frames(prior, triples, desc: str, online: bool = False) -> dict:
+    """Net vs raw input and classical fillers on ``(color, input depth, target)`` triples.
+
+    Target pixels (``target > 0``) whose input has a reading score the denoising, the rest
+    the hole filling.
+    """
     acc = {k: [0.0, 0.0, 0] for k in ("valid/net", "valid/raw", "missing/net",
                                       "missing/inpaint_telea", "missing/inpaint_ns",
                                       "missing/nearest")}
     inside = {"1s": 0, "2s": 0, "n": 0, "1s_valid": 0, "n_valid": 0, "1s_missing": 0,
               "n_missing": 0}
     ms, cpu_ms = [], []
-    for i, (color, clean) in enumerate(tqdm(frames, desc=f"bench {preset}", unit="frame")):
-        noisy = add_depth_noise(clean, np.random.default_rng([seed, i]), params)
+    for color, noisy, clean in tqdm(triples, desc=desc, unit="frame"):
         t, c = time.perf_counter(), time.process_time()
         D, S = prior.predict(color, noisy)
         ms.append(1000 * (time.perf_counter() - t))
@@ -98,6 +111,8 @@ def run_preset(prior, frames, preset: str, seed: int) -> dict:
             inside["1s" + tag] += int((err[m] < S[m]).sum())
             inside["n" + tag] += int(m.sum())
         inside["2s"] += int((err[gt] < 2 * S[gt]).sum())
+        if online:  # after the frame is scored: the update never sees its own score
+            prior.update(SimpleNamespace(color=color, depth=noisy), noisy)
     res = pool(acc)
     res["calibration"] = {
         "within_1s": inside["1s"] / max(inside["n"], 1),
@@ -108,8 +123,26 @@ def run_preset(prior, frames, preset: str, seed: int) -> dict:
     res["missing_fraction"] = inside["n_missing"] / max(inside["n"], 1)
     res["ms_per_frame_median"] = float(np.median(ms))
     res["cpu_ms_per_frame_median"] = float(np.median(cpu_ms))
-    res["n_frames"] = len(frames)
+    res["n_frames"] = len(triples)
     return res
+
+
+def run_preset(prior, frames, preset: str, seed: int) -> dict:
+    """:func:`score_frames` on clean synthetic frames corrupted with noise ``preset``."""
+    params = NOISE_PRESETS[preset]
+    triples = [(color, add_depth_noise(clean, np.random.default_rng([seed, i]), params), clean)
+               for i, (color, clean) in enumerate(frames)]
+    return score_frames(prior, triples, f"bench {preset}")
+
+
+def run_real(prior, data: str, cache: str, online: bool = False) -> dict:
+    """:func:`score_frames` on a real recording against its TSDF pseudo-GT
+    (:mod:`neslam.nets.pseudo_depth`); the input is the sensor's own depth."""
+    z = load_or_make(data, cache)
+    target = np.where(z["valid"], z["depth"], 0.0).astype(np.float32)
+    triples = [(z["color"][i].astype(np.float32), z["raw"][i], target[i])
+               for i in range(len(target))]
+    return score_frames(prior, triples, f"bench {Path(data).name}", online)
 
 
 def slam_comparison(data: str, frames: int | None, overrides: list[str], out_dir: Path,
@@ -141,6 +174,11 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/depth_benchmark/depth_completion.json")
+    p.add_argument("--real", nargs="*", default=[], metavar="DATA",
+                   help="real recordings with GT poses, scored against their TSDF pseudo-GT")
+    p.add_argument("--pgt-cache", default="runs/pseudo_depth", help="pseudo-GT cache")
+    p.add_argument("--online-lr", type=float, default=0.0,
+                   help="> 0: also score each real recording with the online update at this lr")
     p.add_argument("--slam", nargs="*", default=[], metavar="DATA",
                    help="also run NeSLAM with / without the network on these datasets")
     p.add_argument("--slam-frames", type=int, default=None)
@@ -160,13 +198,18 @@ def main(argv=None) -> int:
               [BENCH_SEED0, BENCH_SEED0 + args.scenes - 1], "views_per_scene": args.views,
               "resolution": [320, 240], "threads": args.threads,
               "presets": {pr: run_preset(prior, frames, pr, args.seed) for pr in args.presets}}
+    for data in args.real:
+        report["presets"][f"real:{Path(data).name}"] = run_real(prior, data, args.pgt_cache)
+        if args.online_lr > 0:
+            report["presets"][f"real:{Path(data).name}:online"] = run_real(
+                LearnedDepthPrior(net, online=True, lr=args.online_lr), data, args.pgt_cache, True)
     for data in args.slam:
         report.setdefault("slam", {})[data] = slam_comparison(
             data, args.slam_frames, args.slam_set,
             Path(args.out).parent / f"slam_{Path(data).name}", net)
         print(json.dumps(report["slam"][data], indent=1, default=str))
     for pr, r in report["presets"].items():
-        print(f"\n== noise preset '{pr}' ({r['n_frames']} frames, "
+        print(f"\n== {pr} ({r['n_frames']} frames, "
               f"{100 * r['missing_fraction']:.1f}% missing) ==")
         print(f"{'pixels / method':32s} {'MAE cm':>8s} {'RMSE cm':>8s}")
         for k, v in r.items():

@@ -122,6 +122,73 @@ def make_sample(color: np.ndarray, clean: np.ndarray, rng: np.random.Generator,
             np.ascontiguousarray(clean, dtype=np.float32))
 
 
+@dataclass
+class RealBank:
+    """Real frames: ``color (N, H, W, 3)`` [0, 1], sensor ``raw (N, H, W)`` and pseudo-GT
+    ``target (N, H, W)`` metres (0 = not a target; :mod:`neslam.nets.pseudo_depth`)."""
+
+    color: np.ndarray
+    raw: np.ndarray
+    target: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not (self.color.shape[:3] == self.raw.shape == self.target.shape):
+            raise ShapeError(f"color {self.color.shape} / raw {self.raw.shape} / target "
+                             f"{self.target.shape} do not match")
+
+    def __len__(self) -> int:
+        return len(self.raw)
+
+
+def load_real_banks(dirs, cache_dir, val_frac: float = 0.15,
+                    progress: bool = True) -> tuple[RealBank | None, RealBank | None]:
+    """Pseudo-GT banks of the recordings ``dirs``: the first ``1 - val_frac`` of each one's
+    frames for training, the rest (a disjoint later stretch) for validation."""
+    from neslam.nets.pseudo_depth import load_or_make
+
+    parts = {"train": [], "val": []}
+    for d in dirs:
+        z = load_or_make(d, cache_dir, progress=progress)
+        target = np.where(z["valid"], z["depth"], 0.0).astype(np.float32)
+        n = len(target)
+        cut = n - max(1, int(round(val_frac * n))) if val_frac > 0 else n
+        if cut < 1:
+            raise DataError(f"too few frames ({n}) to split off {val_frac:.0%} for validation", d)
+        for name, sl in (("train", slice(0, cut)), ("val", slice(cut, n))):
+            if sl.stop > sl.start:
+                parts[name].append((z["color"][sl], z["raw"][sl], target[sl]))
+
+    def bank(items):
+        if not items:
+            return None
+        return RealBank(*(np.concatenate([it[k] for it in items]) for k in range(3)))
+
+    return bank(parts["train"]), bank(parts["val"])
+
+
+def make_real_sample(color: np.ndarray, raw: np.ndarray, target: np.ndarray,
+                     rng: np.random.Generator, crop: tuple[int, int] | None = None,
+                     augment: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One ``(color, input depth, target)`` triple of a real frame: the sensor's own noise
+    and holes are the corruption, so none is added; crop / flip / jitter as :func:`make_sample`."""
+    color = np.asarray(color, dtype=np.float32)
+    if crop is not None:
+        cw, ch = crop
+        H, W = raw.shape
+        y = int(rng.integers(0, H - ch + 1))
+        x = int(rng.integers(0, W - cw + 1))
+        color, raw, target = (a[y:y + ch, x:x + cw] for a in (color, raw, target))
+    if augment:
+        if rng.random() < 0.5:
+            color, raw, target = (a[:, ::-1] for a in (color, raw, target))
+        gain, bias = rng.uniform(0.7, 1.3), rng.uniform(-0.1, 0.1)
+        color = np.clip(color * gain + bias, 0.0, 1.0)
+    raw = np.where(np.isfinite(raw) & (raw > 0), raw, 0.0)
+    return (np.ascontiguousarray(color, dtype=np.float32),
+            np.ascontiguousarray(raw, dtype=np.float32),
+            np.ascontiguousarray(target, dtype=np.float32))
+
+
 def batch_tensors(samples) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`make_sample` triples -> ``rgb (B, 3, H, W)``, ``noisy, clean (B, 1, H, W)``."""
     rgb = torch.from_numpy(np.stack([s[0] for s in samples])).permute(0, 3, 1, 2)

@@ -1,4 +1,5 @@
-"""``neslam train depth``: train the depth completion network on synthetic rooms.
+"""``neslam train depth``: train the depth completion network on synthetic rooms, and on
+real recordings against their TSDF pseudo-GT depth (``--real DIR``).
 
 Example (the command behind the shipped weights is recorded in
 ``neslam/weights/depth_completion.md``)::
@@ -28,6 +29,8 @@ from neslam.nets.depth_data import (
     batch_tensors,
     completion_errors,
     load_bank,
+    load_real_banks,
+    make_real_sample,
     make_sample,
     noise_for,
     summarize_errors,
@@ -56,6 +59,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--missing-weight", type=float, default=0.0,
                         help="extra weight of the NLL on pixels whose input depth is missing "
                              "(hole filling; 0 = every valid target pixel counts the same)")
+    parser.add_argument("--real", action="append", default=[], metavar="DIR",
+                        help="a real recording with ground-truth poses (repeatable): its frames "
+                             "train on TSDF-fused pseudo-GT depth (neslam.nets.pseudo_depth)")
+    parser.add_argument("--real-frac", type=float, default=0.5,
+                        help="share of each batch drawn from the real frames")
+    parser.add_argument("--real-val-frac", type=float, default=0.15,
+                        help="last share of each real recording held out for validation")
+    parser.add_argument("--pgt-cache", default="runs/pseudo_depth", help="pseudo-GT cache")
     parser.add_argument("--init", default=None,
                         help="start from this weight file (fine-tuning); its config wins")
 
@@ -78,6 +89,10 @@ def _check(args) -> None:
         raise ConfigError("lr", f"must be > 0, got {args.lr}")
     if not (math.isfinite(args.missing_weight) and args.missing_weight >= 0):
         raise ConfigError("missing-weight", f"must be >= 0, got {args.missing_weight}")
+    if not 0.0 <= args.real_frac <= 1.0:
+        raise ConfigError("real-frac", f"must be in [0, 1], got {args.real_frac}")
+    if not 0.0 <= args.real_val_frac < 1.0:
+        raise ConfigError("real-val-frac", f"must be in [0, 1), got {args.real_val_frac}")
     if not args.time_limit > 0:
         raise ConfigError("time-limit", f"must be > 0, got {args.time_limit}")
 
@@ -158,7 +173,18 @@ def train(args) -> dict:
     val_bank = load_bank(range(VAL_SEED0, VAL_SEED0 + args.val_scenes), max(args.views // 4, 2),
                          cache_dir=args.cache)
     val = validation_set(val_bank)
+    real_train, real_val = load_real_banks(args.real, args.pgt_cache, args.real_val_frac)
+    real_frac = args.real_frac if real_train is not None else 0.0
+    real_val_samples = [] if real_val is None else [
+        make_real_sample(real_val.color[i], real_val.raw[i], real_val.target[i], rng, None, False)
+        for i in range(len(real_val))]
     t_data = time.perf_counter() - t0
+
+    def validate() -> dict:
+        m = evaluate(net, val)
+        if real_val_samples:
+            m.update({f"real_{k}": v for k, v in evaluate(net, real_val_samples).items()})
+        return m
 
     if args.init:
         net = DepthCompletionNet.from_pretrained(args.init).train()
@@ -175,8 +201,15 @@ def train(args) -> dict:
             break
         for g in opt.param_groups:  # warm-up then cosine decay on the progress fraction
             g["lr"] = args.lr * min(1.0, (it + 1) / 100) * 0.5 * (1 + math.cos(math.pi * progress))
-        idx = rng.integers(0, len(train_bank), args.batch)
-        samples = [make_sample(train_bank.color[i], train_bank.depth[i], rng, crop) for i in idx]
+        samples = []
+        for _ in range(args.batch):
+            if rng.random() < real_frac:
+                i = int(rng.integers(0, len(real_train)))
+                samples.append(make_real_sample(real_train.color[i], real_train.raw[i],
+                                                real_train.target[i], rng, crop))
+            else:
+                i = int(rng.integers(0, len(train_bank)))
+                samples.append(make_sample(train_bank.color[i], train_bank.depth[i], rng, crop))
         rgb, noisy, clean = batch_tensors(samples)
         out = net(rgb, noisy)
         loss = completion_loss(out, noisy, clean, args.missing_weight)
@@ -188,15 +221,16 @@ def train(args) -> dict:
         if it % 20 == 0:
             bar.set_postfix(loss=f"{loss.item():.3f}")
         if (it + 1) % args.val_every == 0:
-            m = evaluate(net, val)
+            m = validate()
             history.append({"iter": it + 1, "loss": loss.item(), **m})
             tqdm.write(f"iter {it + 1}: " + json.dumps({k: round(v, 4) for k, v in m.items()}))
     bar.close()
     t_train = time.perf_counter() - t1
-    # fitted on the validation scenes; the benchmark scenes (seeds 950..) stay unseen
-    before = evaluate(net, val)
-    net.cfg.std_scale *= fit_std_scale(net, val)
-    final = {"iter": n_iters, **evaluate(net, val)}
+    # fitted on the validation frames (synthetic scenes and the held-out end of each real
+    # recording); the benchmark scenes (seeds 950..) and recordings stay unseen
+    before = validate()
+    net.cfg.std_scale *= fit_std_scale(net, val + real_val_samples)
+    final = {"iter": n_iters, **validate()}
     meta = {
         "command": "neslam train depth " + " ".join(shlex.quote(a) for a in sys.argv[3:])
         if sys.argv[1:3] == ["train", "depth"] else " ".join(shlex.quote(a) for a in sys.argv),
@@ -205,6 +239,8 @@ def train(args) -> dict:
         "val_seeds": [VAL_SEED0, VAL_SEED0 + args.val_scenes - 1],
         "init": args.init, "init_meta": getattr(net, "meta", None) if args.init else None,
         "iters_done": n_iters, "data_s": t_data, "train_s": t_train,
+        "real": [str(d) for d in args.real], "real_train_frames": len(real_train or []),
+        "real_val_frames": len(real_val_samples),
         "threads": args.threads, "validation_before_std_scale": before, "validation": final,
         "std_scale": net.cfg.std_scale, "history": history,
     }

@@ -28,6 +28,7 @@ def depth_nll_loss(
     s: torch.Tensor,
     masked: bool = True,
     eps: float = 1e-6,
+    var_floor: float = 0.0,
 ) -> torch.Tensor:
     """Mapping depth loss ``mean[log S_hat^2 + (D_hat - D)^2 / S_hat^2]`` (Gaussian NLL).
 
@@ -36,15 +37,18 @@ def depth_nll_loss(
     (the paper's condition; it stops the variance collapsing where the fit is already within
     the prior's noise). The paper's text drops the square of the residual; the NLL needs it.
     The sum is divided by the number of valid pixels, so converged pixels weigh zero.
+    ``var_floor`` bounds the variance inside the NLL only: the mask still compares the
+    rendered ``S_hat`` itself with ``S`` (a floor above ``S`` would keep every pixel in).
     """
     _check_same("depth_nll_loss", d_hat, var_hat, d, s)
     valid = _valid_depth(d) & torch.isfinite(s)
-    var = var_hat.clamp_min(0) + eps
+    var_raw = var_hat.clamp_min(0) + eps
+    var = var_raw.clamp_min(var_floor) if var_floor > 0 else var_raw
     err = d_hat - torch.where(valid, d, d_hat)
     nll = torch.log(var) + err ** 2 / var
     use = valid
     if masked:
-        use = valid & ((err.abs() > s) | (var.sqrt() > s))
+        use = valid & ((err.abs() > s) | (var_raw.sqrt() > s))
     n = valid.sum().clamp_min(1)
     return torch.where(use, nll, torch.zeros_like(nll)).sum() / n
 

@@ -66,6 +66,8 @@ class PriorConfig:
         0.01, "lower bound on S: keeps the NLL loss and the sampling well conditioned",
         unit="m", lo=0, hi=10, lo_open=True)
     constant: float = knob(0.02, "S of the constant prior", unit="m", lo=0, hi=10, lo_open=True)
+    weights: str = knob(
+        "", "learned prior: depth completion weight file; empty = the shipped file")
     online: bool = knob(
         False, "learned prior: one Adam step of the net per keyframe against the map's rendered "
         "depth (the paper's online update)")
@@ -264,6 +266,10 @@ class MappingConfig:
         0.1, "weight of those rays' depth NLL against the nearest pixel's depth", lo=0, hi=100)
     min_render_std: float = knob(
         0.05, "floor on the rendered S inside the depth NLL", unit="m", lo=0, hi=10)
+    nll_mask: str = knob(
+        "floored", "depth NLL mask (|D_hat - D| > S or S_hat > S): on the floored S_hat "
+        "(floored), on S_hat itself (paper), or none (off)",
+        choices=("floored", "paper", "off"))
     bounds_margin: float = knob(
         0.5, "free space kept around observed points in the map bounds", unit="m", lo=0, hi=100)
     min_valid_ratio: float = knob(

@@ -261,6 +261,16 @@ class Mapper:
         loss, parts, _ = self._loss(rays, stage)
         return loss, parts
 
+    def _depth_nll(self, d_hat, var_hat, d, s) -> torch.Tensor:
+        """The depth NLL with the rendered variance floored at ``mapping.min_render_std``^2;
+        ``mapping.nll_mask`` picks what the paper's mask compares with S (see the knob)."""
+        m = self.mapping
+        v_min = m.min_render_std ** 2
+        if m.nll_mask == "paper":
+            return depth_nll_loss(d_hat, var_hat, d, s, var_floor=v_min)
+        return depth_nll_loss(d_hat, var_hat.clamp_min(v_min), d, s,
+                              masked=m.nll_mask == "floored")
+
     def _hole_loss(self, holes: RayBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Colour L1 and depth NLL of rays from pixels without depth (:func:`sample_window_holes`):
         the colour the sensor saw where it measured no depth, placed near the nearest measured
@@ -272,8 +282,7 @@ class Mapper:
                               generator=self.gen_dev, perturb=True)
         q = query_samples(self.field, holes.origins, holes.dirs, t, "color")
         out = composite(self.field, q, t, holes.dirs, "color")
-        v_min = m.min_render_std ** 2
-        l_d = depth_nll_loss(out["depth"], out["var"].clamp_min(v_min), holes.depth, holes.std)
+        l_d = self._depth_nll(out["depth"], out["var"], holes.depth, holes.std)
         return color_l1(out["color"], holes.color), l_d
 
     def _loss(self, rays: RayBatch, stage: str, with_pose: bool = False,
@@ -289,7 +298,10 @@ class Mapper:
                                   prior_depth=rays.depth, prior_std=sample_std,
                                   generator=self.gen_dev, perturb=True)
         n = min(m.n_pixels, n_all)
-        k = min(m.sdf_rays, n_all) if m.sdf_weight > 0 and m.sdf_rays > 0 else 0
+        # the SDF and Eikonal terms only mean something for an SDF: the occupancy field (the
+        # "w/o SDF" ablation) maps with the rendering losses alone, as NICE-SLAM does
+        sdf = self.field.cfg.sdf
+        k = min(m.sdf_rays, n_all) if sdf and m.sdf_weight > 0 and m.sdf_rays > 0 else 0
         rays_r, t = rays.head(n), t_all[:n]
         # One decoding serves the rendering and the SDF supervision of the same samples; the
         # supervision needs the fine SDF even in the mid stage, which renders sdf_mid from it.
@@ -298,9 +310,7 @@ class Mapper:
         out = composite(self.field, q, t, rays_r.dirs, stage)
         # A ray that stops at its first sample has S_hat^2 ~ 0, and (D_hat - D)^2 / S_hat^2
         # then swamps every other term; the variance floor keeps the NLL a bounded weighted L2.
-        v_min = m.min_render_std ** 2
-        l_f = depth_nll_loss(out["depth"], out["var"].clamp_min(v_min), rays_r.depth,
-                             rays_r.std)
+        l_f = self._depth_nll(out["depth"], out["var"], rays_r.depth, rays_r.std)
         parts = {"depth_fine": l_f}
         loss = l_f
         if k:
@@ -325,8 +335,8 @@ class Mapper:
             loss = loss + m.sdf_weight * l_s
             parts["sdf"] = l_s
         if stage == "color":
-            l_c = depth_nll_loss(out["depth_coarse"], out["var_coarse"].clamp_min(v_min),
-                                 rays_r.depth, rays_r.std)
+            l_c = self._depth_nll(out["depth_coarse"], out["var_coarse"], rays_r.depth,
+                                  rays_r.std)
             l_rgb = color_l1(out["color"], rays_r.color)
             loss = loss + l_c + m.color_weight * l_rgb
             parts.update(depth_coarse=l_c, color=l_rgb)
@@ -342,7 +352,7 @@ class Mapper:
                                 surface.color)
                 loss = loss + m.surface_color_weight * l_sc
                 parts["surface_color"] = l_sc
-            if m.eikonal_weight > 0 and m.eikonal_points > 0:
+            if sdf and m.eikonal_weight > 0 and m.eikonal_points > 0:
                 k = min(m.eikonal_points, n)
                 # near-surface points: within the truncation band around the observed depth
                 band = self.field.cfg.truncation

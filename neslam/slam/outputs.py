@@ -536,7 +536,7 @@ def finish_run(rec, out: RunFolder, dataset, gt: np.ndarray) -> dict:
         motion_prior=cfg.tracking.motion_prior)
     metrics["tracking"].update(rec.tracking)
     metrics["mapping"].update(window=cfg.mapping.window, prior_online_updates=st.prior_updates,
-                              **rec.mapping)
+                              prior_fallbacks=st.prior_fallbacks, **rec.mapping)
     mesh = trimesh.Trimesh()
     if cfg.output.mesh and rec.field is not None:
         stats: dict = {}

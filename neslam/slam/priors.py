@@ -10,6 +10,7 @@ uniformly among the pixels with valid depth; the keypoint tracker replaces it.
 
 from __future__ import annotations
 
+import logging
 from typing import Callable
 
 import numpy as np
@@ -20,6 +21,7 @@ from neslam.errors import ShapeError
 
 DepthPrior = Callable[[RGBDFrame], tuple[torch.Tensor, torch.Tensor]]
 PixelSelector = Callable[[RGBDFrame, int], torch.Tensor]
+log = logging.getLogger("neslam.slam")
 
 
 def sensor_depth_std(
@@ -74,15 +76,30 @@ class NetworkDepthPrior:
 
     With ``cfg.online``, :meth:`update` takes one step of the net on a frame against depth
     rendered from the map (sampled pixels only: a full render costs seconds on a CPU).
+    A frame with too little depth for the net (under ``min_valid`` of its pixels) gets the
+    sensor prior instead; such frames are logged and counted in ``fallbacks``.
     """
 
     def __init__(self, cfg, device="cpu"):
+        from neslam.nets.depth_completion import DepthCompletionNet
         from neslam.nets.depth_prior import LearnedDepthPrior
 
-        self.net_prior = LearnedDepthPrior(device=device, online=cfg.online, lr=cfg.online_lr)
+        net = DepthCompletionNet.from_pretrained(cfg.weights or None)
+        self.net_prior = LearnedDepthPrior(net, device=device, online=cfg.online,
+                                           lr=cfg.online_lr)
         self.floor = cfg.floor
+        self.sensor = SensorDepthPrior(cfg.sensor_a, cfg.sensor_b, cfg.sensor_z0, cfg.scale,
+                                       cfg.floor)
+        self.fallbacks = 0
 
     def __call__(self, frame):
+        d = clean_depth(frame.depth)
+        frac = float((d > 0).float().mean())
+        if frac < self.net_prior.min_valid:
+            self.fallbacks += 1
+            log.info(f"frame {frame.index}: {frac:.2%} of the depth is valid, too sparse for the "
+                     "depth completion net: sensor prior instead")
+            return self.sensor(frame)
         D, S = self.net_prior(frame)
         D, S = torch.as_tensor(D), torch.as_tensor(S)
         # same lower bound on S as the sensor prior, where the net gave a prior at all

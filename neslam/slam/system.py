@@ -162,6 +162,7 @@ class RunState:
     queued: int = 0  # mapping jobs submitted
     mapped: int = 0  # mapping jobs finished
     prior_updates: int = 0  # online steps of the depth completion net
+    prior_fallbacks: int = 0  # frames too sparse for the net that got the sensor prior
     position: dict = field(default_factory=dict)  # frame index -> its place in poses
     # bundle adjustment: {frame index: refined pose} from the mapper, not yet applied
     refined: dict = field(default_factory=dict)
@@ -636,8 +637,10 @@ class NeSLAM:
         pose = self._frame_pose(frame, gt, i)
         if pose is None:
             return
+        n_fallbacks = getattr(self.depth_prior, "fallbacks", 0)
         with self._stage("prior"):
             kf = self._prepare(frame, pose)
+        st.prior_fallbacks += getattr(self.depth_prior, "fallbacks", 0) - n_fallbacks
         front = self.front
         det = front.detect(kf)
         if not st.poses and self.field is None:

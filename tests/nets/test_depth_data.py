@@ -70,11 +70,39 @@ def test_tiny_training_run_writes_loadable_weights(tmp_path):
 
 
 @pytest.mark.parametrize("bad", [["--crop", "8x8"], ["--crop", "abc"], ["--lr", "-1"],
-                                 ["--batch", "0"], ["--missing-weight", "-1"]])
+                                 ["--batch", "0"], ["--missing-weight", "-1"],
+                                 ["--real-frac", "1.5"], ["--real-val-frac", "1"]])
 def test_bad_training_arguments(tmp_path, bad):
     with pytest.raises(ConfigError):
         train(_args(tmp_path, *bad))
     assert not (tmp_path / "w.pt").exists()
+
+
+def test_training_on_a_recording_with_poses_uses_its_pseudo_gt(tmp_path, synth_small):
+    meta = train(_args(tmp_path, "--real", str(synth_small), "--real-frac", "1",
+                       "--pgt-cache", str(tmp_path / "pgt")))
+    # 20 frames: the last 15 % (3) validate, the first 17 train
+    assert (meta["real_train_frames"], meta["real_val_frames"]) == (17, 3)
+    assert all(np.isfinite(h["real_mae_valid_cm"]) for h in meta["history"])
+    assert list((tmp_path / "pgt").glob("pgt_*.npz"))
+
+
+def test_real_sample_adds_no_noise_and_keeps_the_target():
+    from neslam.nets.depth_data import make_real_sample
+
+    rng = np.random.default_rng(0)
+    color = rng.random((24, 32, 3)).astype(np.float16)
+    raw = rng.uniform(1, 2, (24, 32)).astype(np.float32)
+    raw[0, 0], raw[0, 1] = np.nan, -1.0
+    target = raw + 0.01
+    c, d, t = make_real_sample(color, raw, target, rng, None, augment=False)
+    assert c.dtype == np.float32 and d[0, 0] == 0 and d[0, 1] == 0
+    np.testing.assert_array_equal(d[1:], raw[1:])
+    np.testing.assert_array_equal(t, target)
+    c, d, t = make_real_sample(color, raw, target, rng, (16, 8))
+    assert d.shape == t.shape == (8, 16) and c.shape == (8, 16, 3)
+    ok = d > 0
+    np.testing.assert_allclose(t[ok] - d[ok], 0.01, atol=1e-6)  # crop/flip moved both alike
 
 
 def test_fit_std_scale_makes_normalised_errors_unit():

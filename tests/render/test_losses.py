@@ -40,6 +40,22 @@ def test_depth_nll_matches_per_pixel_formula_and_mask():
     assert not torch.isclose(unmasked, got)
 
 
+def test_depth_nll_var_floor_bounds_the_nll_but_not_the_mask():
+    d = torch.tensor([1.0, 1.0, 2.0])
+    s = torch.tensor([0.02, 0.02, 0.02])
+    d_hat = torch.tensor([1.01, 1.10, 2.0])  # within S / 10 cm off / exact
+    var_hat = torch.tensor([1e-4, 1e-4, 0.01])  # S_hat 1 cm, 1 cm, 10 cm
+    floor = 0.05 ** 2
+    got = depth_nll_loss(d_hat, var_hat, d, s, var_floor=floor)
+    # pixel 0 is inside the mask (|err| < S and S_hat < S); 1 and 2 count, 1 at the floor
+    v1, v2 = floor, 0.01 + 1e-6
+    want = (math.log(v1) + 0.1 ** 2 / v1 + math.log(v2)) / 3
+    assert abs(float(got) - want) < 1e-4
+    # flooring before the call lets the floor (5 cm > S) open the mask for pixel 0 too
+    pre = depth_nll_loss(d_hat, var_hat.clamp_min(floor), d, s)
+    assert abs(float(pre) - float(got) - (math.log(floor) + 0.01 ** 2 / floor) / 3) < 1e-3
+
+
 def test_depth_nll_gradient_pulls_depth_to_target():
     d_hat = torch.tensor([2.0, 1.0], requires_grad=True)
     var = torch.tensor([0.01, 0.01], requires_grad=True)

@@ -114,7 +114,7 @@ def test_every_knob_has_help_and_a_checked_range_or_kind():
         # every number has a range, every string but free paths / device a choice
         if numeric:
             assert meta["lo"] is not None and meta["hi"] is not None, name
-        elif isinstance(value, str) and name not in ("device", "decoder_weights"):
+        elif isinstance(value, str) and name not in ("device", "decoder_weights", "prior.weights"):
             assert meta["choices"], name
 
 

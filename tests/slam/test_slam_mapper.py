@@ -92,6 +92,23 @@ def reference_mapping_loss(mapper, rays, stage):
     return loss
 
 
+def test_occupancy_field_maps_with_the_rendering_losses_alone(fitted, fast_cfg):
+    """The "w/o SDF" ablation: no metric SDF L1 and no Eikonal term on occupancy logits."""
+    from neslam.field import FieldConfig, NeuralField
+
+    kf = fitted["kf"]
+    cfg = fast_cfg("mapping.n_pixels=64", "mapping.sdf_rays=128", "mapping.sdf_weight=10",
+                   "field.sdf=false")
+    occ = NeuralField(FieldConfig(**{**vars(fitted["field"].cfg), "sdf": False}),
+                      fitted["field"]._bounds.clone())
+    rays = sample_window_rays([kf], 128, torch.Generator().manual_seed(1))
+    loss, parts = Mapper.from_config(occ, cfg, 0).loss(rays, "color")
+    assert torch.isfinite(loss) and {"depth_fine", "color"} <= set(parts)
+    assert not {"sdf", "eikonal"} & set(parts)
+    _, parts_sdf = Mapper.from_config(fitted["field"], cfg, 0).loss(rays, "color")
+    assert {"sdf", "eikonal"} <= set(parts_sdf)
+
+
 @pytest.mark.parametrize("sdf_rays", [32, 64, 128])  # fewer, as many and more than rendered
 @pytest.mark.parametrize("stage", ["mid", "fine", "color"])
 def test_shared_decoding_matches_separate_render_and_sdf_terms(fitted, fast_cfg, stage,

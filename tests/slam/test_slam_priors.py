@@ -1,7 +1,9 @@
 import numpy as np
+import pytest
 import torch
 
 from neslam.data.frame import RGBDFrame
+from neslam.errors import DataError
 from neslam.geometry import Intrinsics
 from neslam.slam.config import PriorConfig
 from neslam.slam.priors import (
@@ -70,6 +72,20 @@ def test_learned_prior_from_config_fills_holes_with_floored_std(tiny_room):
     assert (D[ok] - clean[ok]).abs().median() < 0.05
 
 
+def test_learned_prior_falls_back_to_the_sensor_prior_on_too_sparse_depth(tmp_path):
+    d = np.zeros((30, 40), np.float32)
+    d[3, 4] = 1.5  # 1 of 1200 pixels: under min_valid (1 %)
+    prior = prior_from_config(PriorConfig(kind="learned", floor=0.01))
+    D, S = prior(frame(d))
+    assert prior.fallbacks == 1
+    assert D[3, 4] == 1.5 and S[3, 4] == np.float32(0.01) and (D > 0).sum() == 1
+    D, S = prior(frame(np.full((30, 40), 1.5)))  # dense: the net
+    assert prior.fallbacks == 1 and (D > 0).all()
+    bad = PriorConfig(kind="learned", weights=str(tmp_path / "missing.pt"))
+    with pytest.raises(DataError, match="missing.pt"):
+        prior_from_config(bad)
+
+
 def test_online_depth_net_update_runs_in_slam_and_leaves_shipped_net_alone(tiny_room, fast_cfg,
                                                                          tmp_path):
     import torch
@@ -85,7 +101,7 @@ def test_online_depth_net_update_runs_in_slam_and_leaves_shipped_net_alone(tiny_
     before = [p.detach().clone() for p in slam.depth_prior.net_prior.net.parameters()]
     m = slam.run(ds, tmp_path / "r")
     after = list(slam.depth_prior.net_prior.net.parameters())
-    assert m["mapping"]["prior_online_updates"] >= 2
+    assert m["mapping"]["prior_online_updates"] >= 2 and m["mapping"]["prior_fallbacks"] == 0
     assert any(not torch.equal(a, b) for a, b in zip(after, before))
     shipped = DepthCompletionNet.from_pretrained()
     for a, b in zip(shipped.parameters(), before):

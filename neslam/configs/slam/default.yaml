@@ -62,6 +62,7 @@ prior:
   scale: 1.0
   floor: 0.01
   constant: 0.02
+  weights: ''
   online: false
   online_lr: 1.0e-05
   online_rays: 1024
@@ -158,6 +159,7 @@ mapping:
   hole_surface: 8
   hole_depth_weight: 0.1
   min_render_std: 0.05
+  nll_mask: floored
   bounds_margin: 0.5
   min_valid_ratio: 0.02
   first_threads: 2
