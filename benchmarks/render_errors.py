@@ -34,14 +34,16 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
-def view_errors(ev, T: np.ndarray, frame, step: int):
+def view_errors(ev, T: np.ndarray, frame, step: int, ref=None):
     """Rendered minus reference depth (m) on the pixels with a reference, those references,
-    and the rendered points ``(P, 3)`` of those pixels (world frame)."""
+    and the rendered points ``(P, 3)`` of those pixels (world frame). ``ref (H, W)``
+    overrides the frame's clean (else sensor) depth, 0 = no reference."""
     from neslam.geometry import depth_to_world_points
     from neslam.slam.map_eval import eval_pixels
 
     out = ev.render(T, frame.intrinsics)
-    ref = frame.depth_clean if frame.depth_clean is not None else frame.depth
+    if ref is None:
+        ref = frame.depth_clean if frame.depth_clean is not None else frame.depth
     ref = eval_pixels(np.nan_to_num(np.asarray(ref, dtype=np.float64)), step)
     have = ref > 0
     K = frame.intrinsics.subsample(step).matrix_tensor("cpu", torch.float64)
@@ -120,6 +122,10 @@ def main(argv=None) -> int:
     p.add_argument("run", help="a finished run folder (with checkpoint.pt and metrics.json)")
     p.add_argument("--tol", type=float, default=0.05, help="front / behind threshold (m)")
     p.add_argument("--out", default=None, help="default: RUN/render_errors")
+    p.add_argument("--reference", default="frame", choices=("frame", "pseudo-gt"),
+                   help="the frame's clean (else sensor) depth, or a real recording's TSDF "
+                        "pseudo-GT at its GT poses (neslam.nets.pseudo_depth), trusted pixels")
+    p.add_argument("--pgt-cache", default="runs/pseudo_depth", help="pseudo-GT cache")
     args = p.parse_args(argv)
     run = SavedRun(args.run)
     cfg, st = run.cfg, run.state
@@ -128,17 +134,28 @@ def main(argv=None) -> int:
     metrics = json.loads((run.root / "metrics.json").read_text())
     ev = MapEvaluator(run.field, None, r.near, r.far, o.eval_step, o.eval_strat, o.eval_surface,
                       o.eval_passes, o.render_chunk)
+    refs_of = None
+    if args.reference == "pseudo-gt":
+        from neslam.nets.pseudo_depth import load_or_make
+
+        if (run.dataset.get("stride") or 1) != 1:
+            raise SystemExit("--reference pseudo-gt needs a run over every frame (stride 1)")
+        z = load_or_make(run.dataset["root"], args.pgt_cache,
+                         resolution=(ds.intrinsics.width, ds.intrinsics.height))
+        refs_of = np.where(z["valid"], z["depth"], 0.0)
     pos_of = {idx: k for k, idx in enumerate(st.indices)}
     views = eval_indices(st.indices, o.eval_views)
     errs, refs, front = [], [], []
     with torch.no_grad():
         for i in views:
-            e, ref, pts = view_errors(ev, st.poses[pos_of[i]].numpy(), ds[i], o.eval_step)
+            e, ref, pts = view_errors(ev, st.poses[pos_of[i]].numpy(), ds[i], o.eval_step,
+                                      None if refs_of is None else refs_of[i])
             errs.append(e)
             refs.append(ref)
             front.append(pts[torch.from_numpy(e < -args.tol)])
         err, ref = np.concatenate(errs), np.concatenate(refs)
         res = {"run": str(run.root), "views": len(views), "tol_m": args.tol,
+               "reference": args.reference,
                "metrics_depth_l1_cm": metrics.get("image", {}).get("depth_l1_cm"),
                "breakdown": breakdown(err, ref, r.far, args.tol),
                "front_points": keyframe_verdicts(torch.cat(front), st.keyframes, args.tol)}

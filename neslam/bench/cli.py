@@ -1,4 +1,5 @@
-"""``neslam bench [--config BENCH.yaml] --out DIR [--workers N] [--scheduler ADDR]``."""
+"""``neslam bench [--config BENCH.yaml] --out DIR [--seeds 0,1,2] [--workers N]
+[--scheduler ADDR]``."""
 
 from __future__ import annotations
 
@@ -14,6 +15,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", nargs="*", help="only these method names")
     p.add_argument("--repeats", type=int, help="timing repeats per row (overrides the config)")
     p.add_argument("--device", help="device for the neural system (cpu, cuda)")
+    p.add_argument("--seeds", metavar="0,1,2",
+                   help="run every (dataset, method) pair once per seed and add a mean ± std "
+                        "table (overrides the config's seeds / seed)")
     p.add_argument("--workers", type=int, default=0, metavar="N",
                    help="run each (dataset, method, seed) as a task on a local Dask cluster of "
                         "N one-thread worker processes (default 0: serially in this process; "
@@ -25,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args) -> int:
     quiet = getattr(args, "quiet", 0)  # neslam -q / the command's own -q
-    from neslam.bench.config import load_bench_config
+    from neslam.bench.config import load_bench_config, seeds_from_text
     from neslam.bench.report import markdown_table, write_report
     from neslam.bench.suite import run_suite
     from neslam.errors import ConfigError
@@ -38,6 +42,8 @@ def main(args) -> int:
         cfg.repeats = args.repeats
     if args.device:
         cfg.device = args.device
+    if args.seeds is not None:
+        cfg.seeds = seeds_from_text(args.seeds)
     for flag, names, known in (("--datasets", args.datasets, [d.name for d in cfg.datasets]),
                                ("--methods", args.methods, [m.name for m in cfg.methods])):
         bad = sorted(set(names or []) - set(known))

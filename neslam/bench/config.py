@@ -51,6 +51,7 @@ class BenchConfig:
     mesh_threshold: float = 0.05
     device: str = "cpu"
     seed: int = 0
+    seeds: list[int] | None = None  # every pair runs once per seed; None: just [seed]
 
 
 def _check_keys(d: dict, allowed, where: str) -> None:
@@ -67,6 +68,29 @@ def _pos_int(v, where: str, allow_none: bool = False):
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
         raise ConfigError(where, f"must be an integer >= 1, got {v!r}")
     return v
+
+
+def check_seeds(v, where: str = "seeds") -> list[int]:
+    """``v`` as a list of seeds: non-empty, distinct integers >= 0 (each names one run)."""
+    if not isinstance(v, list) or not v:
+        raise ConfigError(where, f"must be a non-empty list of integers, got {v!r}")
+    bad = [s for s in v if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+    if bad:
+        raise ConfigError(where, f"seeds must be integers >= 0, got {bad[0]!r}")
+    dup = sorted({s for s in v if v.count(s) > 1})
+    if dup:
+        raise ConfigError(where, f"duplicate seed(s) {dup}")
+    return list(v)
+
+
+def seeds_from_text(text: str, where: str = "--seeds") -> list[int]:
+    """``"0,1,2"`` -> ``[0, 1, 2]`` (the CLI's form), checked as :func:`check_seeds`."""
+    try:
+        seeds = [int(s) for s in text.split(",")]
+    except ValueError:
+        raise ConfigError(where, f"must be comma-separated integers such as 0,1,2, "
+                                 f"got {text!r}") from None
+    return check_seeds(seeds, where)
 
 
 def parse_dataset(d: dict, i: int) -> DatasetSpec:
@@ -133,6 +157,8 @@ def parse_config(data: dict) -> BenchConfig:
     cfg = BenchConfig(datasets=datasets, methods=methods, **rest)
     _pos_int(cfg.repeats, "repeats")
     _pos_int(cfg.rpe_delta, "rpe_delta")
+    if cfg.seeds is not None:  # null / absent: the one `seed`
+        cfg.seeds = check_seeds(cfg.seeds)
     return cfg
 
 

@@ -1,10 +1,11 @@
 """``neslam bench --workers N`` / ``--scheduler ADDRESS``: the bench's runs as Dask tasks.
 
 Each (dataset, method, seed) run is one task. The serial path (:func:`run_suite`) runs
-them in order in this process; here they go to a Dask ``LocalCluster`` of N one-thread
-worker processes, or to the workers of an existing scheduler, and the rows come back
-through ``as_completed``. The result is the same ``dict(rows, series, meta)`` as the serial
-path's, rows in the same order, so results.md / results.json are written the same way.
+them in :func:`plan_runs`' order (dataset, seed, method) in this process; here they go to
+a Dask ``LocalCluster`` of N one-thread worker processes, or to the workers of an existing
+scheduler, and the rows come back through ``as_completed``. The result is the same
+``dict(rows, series, meta)`` as the serial path's, rows in the same order, so results.md /
+results.json are written the same way.
 
 Kept apart:
 
@@ -37,9 +38,9 @@ from neslam.errors import ConfigError
 class Run:
     """One task: ``method`` on ``dataset`` with ``seed``.
 
-    ``order`` is the run's place in the serial path's loop (dataset index, method index,
-    seed index) and sorts the rows; ``deps`` are the names of earlier methods on the same
-    dataset (and seed) whose trajectory this run fuses (``tsdf`` with ``poses: NAME``).
+    ``order`` is the run's place in the serial path's loop (dataset index, seed index,
+    method index) and sorts the rows; ``deps`` are the names of earlier methods on the same
+    dataset and seed whose trajectory this run fuses (``tsdf`` with ``poses: NAME``).
     """
 
     order: tuple[int, int, int]
@@ -55,8 +56,31 @@ class Run:
 
 
 def bench_seeds(cfg: BenchConfig) -> list[int]:
-    """The seeds each (dataset, method) pair runs with: the config has one, ``cfg.seed``."""
-    return [cfg.seed]
+    """The seeds each (dataset, method) pair runs with: ``cfg.seeds``, else ``[cfg.seed]``."""
+    return list(cfg.seeds) if cfg.seeds else [cfg.seed]
+
+
+def several_seeds(cfg: BenchConfig) -> bool:
+    """Whether runs need their seed in folders and names (one seed keeps today's layout)."""
+    return len(bench_seeds(cfg)) > 1
+
+
+def run_dir(out_dir: str | Path, run: Run, several: bool) -> Path:
+    """A run's output folder: ``runs/<dataset>/<method>``, ``.../seed<k>`` with several seeds."""
+    folder = Path(out_dir) / "runs" / run.dataset.name / run.method.name
+    return folder / f"seed{run.seed}" if several else folder
+
+
+def run_label(run: Run, several: bool) -> str:
+    """``dataset/method``, with `` (seed k)`` when several: a run's series key."""
+    label = f"{run.dataset.name}/{run.method.name}"
+    return f"{label} (seed {run.seed})" if several else label
+
+
+def progress_line(run: Run, status: str, several: bool) -> str:
+    """The one line printed as a run finishes (both paths print the same)."""
+    name = f"{run.method.name} [seed {run.seed}]" if several else run.method.name
+    return f"[bench] {run.dataset.name:>20s} {name:<18s} {status}"
 
 
 def plan_runs(cfg: BenchConfig, located, only_datasets=None,
@@ -86,7 +110,7 @@ def plan_runs(cfg: BenchConfig, located, only_datasets=None,
                     continue
                 # the serial path hands a run the tracks of the rows before it only
                 deps = (m.poses,) if m.type == "tsdf" and m.poses in earlier else ()
-                runs.append(Run(order=(di, mi, si), dataset=spec,
+                runs.append(Run(order=(di, si, mi), dataset=spec,
                                 folder=None if folder is None else str(folder), method=m,
                                 seed=seed, deps=deps))
                 earlier.add(m.name)
@@ -116,8 +140,8 @@ def assemble(cfg: BenchConfig, runs: list[Run], skipped: list[tuple[tuple, dict]
     """The suite's ``dict(rows, series, meta)`` from the runs' payloads, in serial order.
 
     ``payloads`` maps a run's key to its :func:`payload`; a run without one (should not
-    happen) gets a failed row. Time ratios are taken per dataset and seed, as the serial
-    path does per dataset.
+    happen) gets a failed row. Each row gets its run's ``seed``; time ratios are taken per
+    (dataset, seed), against that seed's reference row.
     """
     from neslam.bench.suite import add_time_ratios
 
@@ -128,21 +152,24 @@ def assemble(cfg: BenchConfig, runs: list[Run], skipped: list[tuple[tuple, dict]
             p = payload(failed_row(run, RuntimeError("the run returned no result")))
         row = dict(p["row"])
         row["dataset"] = run.dataset.name
+        row["seed"] = run.seed
         done.append((run.order, run, row, p["series"]))
     groups: dict = {}
     for order, _, row, _ in done:
-        groups.setdefault((order[0], order[2]), []).append((order, row))
+        groups.setdefault(order[:2], []).append((order, row))  # (dataset, seed) indices
     for members in groups.values():
         add_time_ratios([r for _, r in sorted(members, key=lambda x: x[0])], cfg.reference)
     ordered = sorted([(o, row, s, run) for o, run, row, s in done] +
                      [(o, row, {}, None) for o, row in skipped], key=lambda x: x[0])
     rows = [row for _, row, _, _ in ordered]
-    series = {f"{run.dataset.name}/{run.method.name}": s for _, _, s, run in ordered
-              if run is not None and s}
-    meta = {"reference": cfg.reference, "repeats": cfg.repeats, "seed": cfg.seed,
+    several = several_seeds(cfg)
+    series = {run_label(run, several): s for _, _, s, run in ordered if run is not None and s}
+    meta = {"reference": cfg.reference, "repeats": cfg.repeats, "seed": bench_seeds(cfg)[0],
             "rpe_delta": cfg.rpe_delta, "started": time.strftime("%Y-%m-%d %H:%M:%S",
                                                                   time.gmtime(t_start)),
             "wall_s": time.time() - t_start, "cpu_count": os.cpu_count()}
+    if several:
+        meta["seeds"] = bench_seeds(cfg)
     meta.update(extra_meta or {})
     return {"rows": rows, "series": series, "meta": meta}
 
@@ -188,7 +215,7 @@ def execute_run(run: Run, cfg: BenchConfig, cache: str, out_dir: str, *deps: dic
                 dataset, folder = open_spec(run.dataset, None, cache_dir)
         else:
             dataset, folder = open_spec(run.dataset, Path(run.folder), cache_dir)
-        row_dir = Path(out_dir) / "runs" / run.dataset.name / run.method.name
+        row_dir = run_dir(out_dir, run, several_seeds(cfg))
         row, series = run_row(run.method, dataset, folder, dataclasses.replace(cfg, seed=run.seed),
                               row_dir, tracks, progress=False)
     except Exception as e:
@@ -243,6 +270,7 @@ def run_suite_distributed(cfg: BenchConfig, out_dir: str | Path, workers: int = 
     cache = resolve_path(cfg.cache) if not Path(cfg.cache).is_absolute() else Path(cfg.cache)
     cache = cache.resolve()
     runs, skipped = plan_runs(cfg, located, only_datasets, only_methods)
+    several = several_seeds(cfg)
     t_start = time.time()
     payloads: dict = {}
     with dask_client(workers, scheduler) as client:
@@ -263,8 +291,7 @@ def run_suite_distributed(cfg: BenchConfig, out_dir: str | Path, workers: int = 
                 p = payload(failed_row(run, e))
             payloads[run.key] = p
             if progress:
-                print(f"[bench] {run.dataset.name:>20s} {run.method.name:<18s} "
-                      f"{p['row']['status']}", flush=True)
+                print(progress_line(run, p["row"]["status"], several), flush=True)
     extra = {"workers": n_workers}
     if scheduler:
         extra["scheduler"] = scheduler

@@ -7,6 +7,7 @@ with their spread (per-frame std, and across repeats when ``repeats > 1``).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -18,6 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from neslam.bench.config import BenchConfig, DatasetSpec, resolve_path
+from neslam.bench.distributed import (
+    assemble,
+    payload,
+    plan_runs,
+    progress_line,
+    run_dir,
+    several_seeds,
+)
 from neslam.bench.methods import RUNNERS, Context, MethodOutput, NotAvailable
 from neslam.errors import DataError, NeslamError
 
@@ -217,43 +226,35 @@ def run_row(spec, dataset, folder: Path, cfg: BenchConfig, out_dir: Path, tracks
 
 def run_suite(cfg: BenchConfig, out_dir: str | Path, progress: bool = True,
               only_datasets=None, only_methods=None) -> dict:
-    """Run every (dataset, method) pair; returns ``dict(rows, series, meta)``."""
+    """Run every (dataset, seed, method) in this process; returns ``dict(rows, series, meta)``.
+
+    The runs are :func:`plan_runs`' and the result is :func:`assemble`'s, as on the Dask
+    path, so both give the same rows in the same order. A dataset is opened once for all
+    its seeds; only the current (dataset, seed)'s trajectories are kept, for ``tsdf`` rows.
+    """
     out_dir = Path(out_dir)
     check_methods(cfg)  # a bad option or folder raises here, before anything is written
     located = locate_datasets(cfg)
     cache = resolve_path(cfg.cache) if not Path(cfg.cache).is_absolute() else Path(cfg.cache)
-    rows, series = [], {}
+    runs, skipped = plan_runs(cfg, located, only_datasets, only_methods)
+    several = several_seeds(cfg)
     t_start = time.time()
-    for spec, folder, skip in located:
-        if only_datasets and spec.name not in only_datasets:
-            continue
-        if skip:
-            rows.append({"dataset": spec.name, "method": "*", "status": f"skipped: {skip}",
-                         "notes": []})
-            continue
-        dataset, folder = open_spec(spec, folder, cache)
-        tracks: dict = {}
-        ds_rows = []
-        for m in cfg.methods:
-            if only_methods and m.name not in only_methods:
-                continue
-            if m.datasets is not None and spec.name not in m.datasets:
-                continue
-            row, s = run_row(m, dataset, folder, cfg, out_dir / "runs" / spec.name / m.name,
-                             tracks, progress)
-            row["dataset"] = spec.name
-            ds_rows.append(row)
-            if s:
-                series[f"{spec.name}/{m.name}"] = s
-            if progress:
-                print(f"[bench] {spec.name:>20s} {m.name:<18s} {row['status']}", flush=True)
-        add_time_ratios(ds_rows, cfg.reference)
-        rows.extend(ds_rows)
-    meta = {"reference": cfg.reference, "repeats": cfg.repeats, "seed": cfg.seed,
-            "rpe_delta": cfg.rpe_delta, "started": time.strftime("%Y-%m-%d %H:%M:%S",
-                                                                  time.gmtime(t_start)),
-            "wall_s": time.time() - t_start, "cpu_count": os.cpu_count()}
-    return {"rows": rows, "series": series, "meta": meta}
+    payloads: dict = {}
+    opened = tracks = None
+    opened_name = tracks_key = None
+    for run in runs:
+        if run.dataset.name != opened_name:  # runs come grouped by dataset
+            folder = None if run.folder is None else Path(run.folder)
+            opened, opened_name = open_spec(run.dataset, folder, cache), run.dataset.name
+        if (run.dataset.name, run.seed) != tracks_key:
+            tracks, tracks_key = {}, (run.dataset.name, run.seed)
+        dataset, folder = opened
+        row, s = run_row(run.method, dataset, folder, dataclasses.replace(cfg, seed=run.seed),
+                         run_dir(out_dir, run, several), tracks, progress)
+        payloads[run.key] = payload(row, s)
+        if progress:
+            print(progress_line(run, row["status"], several), flush=True)
+    return assemble(cfg, runs, skipped, payloads, t_start)
 
 
 def check_methods(cfg: BenchConfig) -> None:

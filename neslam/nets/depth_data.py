@@ -106,20 +106,26 @@ def make_sample(color: np.ndarray, clean: np.ndarray, rng: np.random.Generator,
 
     params = params if params is not None else noise_for(rng)
     noisy = add_depth_noise(clean, rng, params)
+    return _crop_and_jitter(color, noisy, clean, rng, crop, augment)
+
+
+def _crop_and_jitter(color, depth, target, rng: np.random.Generator, crop, augment: bool):
+    """The same random ``crop = (width, height)`` of all three, then (``augment``) a random
+    horizontal flip of all three and a brightness / contrast jitter of ``color``."""
     if crop is not None:
         cw, ch = crop
-        H, W = clean.shape
+        H, W = depth.shape
         y = int(rng.integers(0, H - ch + 1))
         x = int(rng.integers(0, W - cw + 1))
-        color, noisy, clean = (a[y:y + ch, x:x + cw] for a in (color, noisy, clean))
+        color, depth, target = (a[y:y + ch, x:x + cw] for a in (color, depth, target))
     if augment:
         if rng.random() < 0.5:
-            color, noisy, clean = (a[:, ::-1] for a in (color, noisy, clean))
+            color, depth, target = (a[:, ::-1] for a in (color, depth, target))
         gain, bias = rng.uniform(0.7, 1.3), rng.uniform(-0.1, 0.1)
         color = np.clip(color * gain + bias, 0.0, 1.0)
     return (np.ascontiguousarray(color, dtype=np.float32),
-            np.ascontiguousarray(noisy, dtype=np.float32),
-            np.ascontiguousarray(clean, dtype=np.float32))
+            np.ascontiguousarray(depth, dtype=np.float32),
+            np.ascontiguousarray(target, dtype=np.float32))
 
 
 @dataclass
@@ -172,21 +178,8 @@ def make_real_sample(color: np.ndarray, raw: np.ndarray, target: np.ndarray,
     """One ``(color, input depth, target)`` triple of a real frame: the sensor's own noise
     and holes are the corruption, so none is added; crop / flip / jitter as :func:`make_sample`."""
     color = np.asarray(color, dtype=np.float32)
-    if crop is not None:
-        cw, ch = crop
-        H, W = raw.shape
-        y = int(rng.integers(0, H - ch + 1))
-        x = int(rng.integers(0, W - cw + 1))
-        color, raw, target = (a[y:y + ch, x:x + cw] for a in (color, raw, target))
-    if augment:
-        if rng.random() < 0.5:
-            color, raw, target = (a[:, ::-1] for a in (color, raw, target))
-        gain, bias = rng.uniform(0.7, 1.3), rng.uniform(-0.1, 0.1)
-        color = np.clip(color * gain + bias, 0.0, 1.0)
     raw = np.where(np.isfinite(raw) & (raw > 0), raw, 0.0)
-    return (np.ascontiguousarray(color, dtype=np.float32),
-            np.ascontiguousarray(raw, dtype=np.float32),
-            np.ascontiguousarray(target, dtype=np.float32))
+    return _crop_and_jitter(color, raw, target, rng, crop, augment)
 
 
 def batch_tensors(samples) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

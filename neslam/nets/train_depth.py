@@ -69,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pgt-cache", default="runs/pseudo_depth", help="pseudo-GT cache")
     parser.add_argument("--init", default=None,
                         help="start from this weight file (fine-tuning); its config wins")
+    parser.add_argument("--calibrate", default="nll", choices=("nll", "coverage"),
+                        help="how the final std_scale is fitted on the validation frames: "
+                             "minimal Gaussian NLL, or shares within S / 2S nearest 68 / 95 %%")
 
 
 def _crop(text: str) -> tuple[int, int]:
@@ -82,9 +85,12 @@ def _crop(text: str) -> tuple[int, int]:
 
 
 def _check(args) -> None:
-    for name in ("train_scenes", "val_scenes", "views", "batch", "iters", "threads"):
+    for name in ("train_scenes", "val_scenes", "views", "batch", "threads"):
         if getattr(args, name) < 1:
             raise ConfigError(name.replace("_", "-"), f"must be >= 1, got {getattr(args, name)}")
+    if args.iters < (0 if args.init else 1):
+        raise ConfigError("iters", f"must be >= 1 (0 only with --init: calibrate it), "
+                                   f"got {args.iters}")
     if not (math.isfinite(args.lr) and args.lr > 0):
         raise ConfigError("lr", f"must be > 0, got {args.lr}")
     if not (math.isfinite(args.missing_weight) and args.missing_weight >= 0):
@@ -124,23 +130,47 @@ def evaluate(net: DepthCompletionNet, samples) -> dict:
 
 
 @torch.no_grad()
+def normalised_errors(net: DepthCompletionNet, samples) -> np.ndarray:
+    """``|D - D_gt| / S`` of the net on every target pixel of ``samples``, flattened."""
+    was = net.training
+    net.eval()
+    parts = []
+    for color, noisy, clean in samples:
+        rgb, d, gt = batch_tensors([(color, noisy, clean)])
+        out = net(rgb, d)
+        m = gt > 0
+        parts.append(((out["depth"] - gt)[m].abs() / out["std"][m]).double().numpy())
+    net.train(was)
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
 def fit_std_scale(net: DepthCompletionNet, samples) -> float:
     """Factor ``c`` minimising the Gaussian NLL of ``c * S`` on held-out frames.
 
     For fixed D the NLL ``log(c^2 S^2) + e^2 / (c^2 S^2)`` is minimal at
     ``c^2 = mean(e^2 / S^2)`` (a one-parameter temperature scaling of the uncertainty).
     """
-    was = net.training
-    net.eval()
-    num, n = 0.0, 0
-    for color, noisy, clean in samples:
-        rgb, d, gt = batch_tensors([(color, noisy, clean)])
-        out = net(rgb, d)
-        m = gt > 0
-        num += float(((out["depth"] - gt)[m] / out["std"][m]).pow(2).sum())
-        n += int(m.sum())
-    net.train(was)
-    return math.sqrt(num / n) if n else 1.0
+    r = normalised_errors(net, samples)
+    return math.sqrt(float(np.mean(r ** 2))) if len(r) else 1.0
+
+
+def coverage_scale(groups, targets=((1.0, 0.68), (2.0, 0.95))) -> float:
+    """Factor ``c`` whose ``c * S`` puts the shares of ``|e| / S`` within ``k c`` nearest the
+    Gaussian ``targets`` (least squares, each group weighing the same).
+
+    ``groups``: arrays of normalised errors, e.g. one per kind of validation data. Errors
+    heavier-tailed than a Gaussian cannot meet 68 % and 95 % at once; the NLL-optimal scale
+    (:func:`fit_std_scale`) then settles near 85 / 96 %, this one near 70 / 90 %.
+    """
+    groups = [np.sort(np.asarray(g, np.float64)) for g in groups if len(g)]
+    if not groups:
+        return 1.0
+    cs = np.geomspace(0.05, 20.0, 1201)  # 0.5 % steps
+    cost = np.zeros_like(cs)
+    for g in groups:
+        for k, share in targets:
+            cost += (np.searchsorted(g, k * cs) / len(g) - share) ** 2
+    return float(cs[int(np.argmin(cost))])
 
 
 def completion_loss(out: dict, noisy: torch.Tensor, clean: torch.Tensor,
@@ -159,6 +189,14 @@ def completion_loss(out: dict, noisy: torch.Tensor, clean: torch.Tensor,
             term = term + missing_weight * gaussian_nll(out[d_key], out[s_key], clean, missing)
         loss = loss + w * term
     return loss
+
+
+def _command(argv: list[str]) -> str:
+    """The command line as ``neslam train depth ...`` (global flags such as ``-q`` dropped)."""
+    for i in range(1, len(argv) - 1):
+        if argv[i:i + 2] == ["train", "depth"]:
+            return "neslam train depth " + " ".join(shlex.quote(a) for a in argv[i + 2:])
+    return " ".join(shlex.quote(a) for a in argv)
 
 
 def train(args) -> dict:
@@ -229,11 +267,14 @@ def train(args) -> dict:
     # fitted on the validation frames (synthetic scenes and the held-out end of each real
     # recording); the benchmark scenes (seeds 950..) and recordings stay unseen
     before = validate()
-    net.cfg.std_scale *= fit_std_scale(net, val + real_val_samples)
+    if args.calibrate == "coverage":
+        groups = [normalised_errors(net, v) for v in (val, real_val_samples) if v]
+        net.cfg.std_scale *= coverage_scale(groups)
+    else:
+        net.cfg.std_scale *= fit_std_scale(net, val + real_val_samples)
     final = {"iter": n_iters, **validate()}
     meta = {
-        "command": "neslam train depth " + " ".join(shlex.quote(a) for a in sys.argv[3:])
-        if sys.argv[1:3] == ["train", "depth"] else " ".join(shlex.quote(a) for a in sys.argv),
+        "command": _command(sys.argv),
         "args": {k: v for k, v in vars(args).items() if not k.startswith("_")},
         "train_seeds": [TRAIN_SEED0, TRAIN_SEED0 + args.train_scenes - 1],
         "val_seeds": [VAL_SEED0, VAL_SEED0 + args.val_scenes - 1],
@@ -241,7 +282,8 @@ def train(args) -> dict:
         "iters_done": n_iters, "data_s": t_data, "train_s": t_train,
         "real": [str(d) for d in args.real], "real_train_frames": len(real_train or []),
         "real_val_frames": len(real_val_samples),
-        "threads": args.threads, "validation_before_std_scale": before, "validation": final,
+        "threads": args.threads, "calibrate": args.calibrate,
+        "validation_before_std_scale": before, "validation": final,
         "std_scale": net.cfg.std_scale, "history": history,
     }
     # plain JSON types only: the weight file must load with torch.load(weights_only=True)

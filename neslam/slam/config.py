@@ -68,6 +68,9 @@ class PriorConfig:
     constant: float = knob(0.02, "S of the constant prior", unit="m", lo=0, hi=10, lo_open=True)
     weights: str = knob(
         "", "learned prior: depth completion weight file; empty = the shipped file")
+    fill_holes: bool = knob(
+        True, "learned prior: D in the sensor's holes too (dense, the paper), or only where "
+        "the sensor measured (denoising alone)")
     online: bool = knob(
         False, "learned prior: one Adam step of the net per keyframe against the map's rendered "
         "depth (the paper's online update)")

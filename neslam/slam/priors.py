@@ -88,6 +88,7 @@ class NetworkDepthPrior:
         self.net_prior = LearnedDepthPrior(net, device=device, online=cfg.online,
                                            lr=cfg.online_lr)
         self.floor = cfg.floor
+        self.fill_holes = cfg.fill_holes
         self.sensor = SensorDepthPrior(cfg.sensor_a, cfg.sensor_b, cfg.sensor_z0, cfg.scale,
                                        cfg.floor)
         self.fallbacks = 0
@@ -102,6 +103,8 @@ class NetworkDepthPrior:
             return self.sensor(frame)
         D, S = self.net_prior(frame)
         D, S = torch.as_tensor(D), torch.as_tensor(S)
+        if not self.fill_holes:  # denoise only: the sensor's holes stay holes
+            D = torch.where(d.to(D.device) > 0, D, torch.zeros_like(D))
         # same lower bound on S as the sensor prior, where the net gave a prior at all
         return D, torch.where(D > 0, S.clamp(min=self.floor), S)
 

@@ -150,3 +150,36 @@ def test_two_workers_match_serial(tmp_path):
     assert d["series"] == s["series"] and list(d["series"]) == ["tiny/odometry", "tiny/orb"]
     assert d["meta"]["workers"] == 2 and "workers" not in s["meta"]
     assert (dist / "runs" / "tiny" / "tsdf_odometry" / "mesh.ply").is_file()
+
+
+
+def test_two_seeds_two_workers_match_serial(tmp_path):
+    """``--seeds 0,1``: the same rows, series, summary and per-seed folders from the workers
+    as serially."""
+    pytest.importorskip("distributed")
+    from neslam.cli import main
+
+    c = tiny_config(tmp_path)
+    c["datasets"] = c["datasets"][:1]
+    c["methods"] = [c["methods"][0], c["methods"][2]]  # odometry, and TSDF fusion of its track
+    cfg_path = tmp_path / "bench.yaml"
+    cfg_path.write_text(yaml.safe_dump(c))
+    dist, serial = tmp_path / "dist", tmp_path / "serial"
+    for out, extra in ((dist, ["--workers", "2"]), (serial, [])):
+        assert main(["bench", "--config", str(cfg_path), "--out", str(out), "--seeds", "0,1",
+                     "--quiet", *extra]) == 0
+    d = json.loads((dist / "results.json").read_text())
+    s = json.loads((serial / "results.json").read_text())
+    keys = [(r["method"], r["seed"]) for r in d["rows"]]
+    assert keys == [("odometry", 0), ("tsdf_odometry", 0), ("odometry", 1), ("tsdf_odometry", 1)]
+    assert keys == [(r["method"], r["seed"]) for r in s["rows"]]
+    for rd, rs in zip(d["rows"], s["rows"]):
+        assert rd["status"] == "ok", rd["status"]
+        assert _stable(rd) == _stable(rs), (rd["method"], rd["seed"])
+    assert d["series"] == s["series"] and len(d["series"]) == 2
+    assert [_stable(e["metrics"]) for e in d["summary"]] == [_stable(e["metrics"])
+                                                            for e in s["summary"]]
+    assert d["meta"]["seeds"] == s["meta"]["seeds"] == [0, 1]
+    for out in (dist, serial):
+        for seed in (0, 1):
+            assert (out / "runs" / "tiny" / "tsdf_odometry" / f"seed{seed}" / "mesh.ply").is_file()

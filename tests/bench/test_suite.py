@@ -117,6 +117,18 @@ def test_tsdf_rows_have_mesh_metrics(bench_run):
     assert abs(odo["comp_ratio"] - gt["comp_ratio"]) < 10.0
 
 
+def test_single_seed_layout_unchanged(bench_run):
+    result, paths = bench_run
+    out = paths["md"].parent
+    assert (out / "runs" / "tiny" / "odometry" / "trajectory.txt").is_file()
+    assert not list((out / "runs" / "tiny" / "odometry").glob("seed*"))
+    assert {r.get("seed") for r in result["rows"] if r["dataset"] == "tiny"} == {0}
+    assert "summary" not in json.loads(paths["json"].read_text())
+    md = paths["md"].read_text()
+    assert "Mean ± std" not in md and "| seed |" not in md
+    assert "seeds" not in result["meta"] and "tiny/odometry" in result["series"]
+
+
 def test_time_ratio_against_reference():
     rows = [{"method": "a", "s_per_frame": 2.0}, {"method": "ref", "s_per_frame": 0.5},
             {"method": "c", "status": "failed"}]

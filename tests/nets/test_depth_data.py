@@ -123,6 +123,38 @@ def test_fit_std_scale_makes_normalised_errors_unit():
     assert c2 == pytest.approx(1.0, abs=0.05)
 
 
+def test_coverage_scale_recovers_a_gaussian_std_and_weighs_groups_alike():
+    from neslam.nets.train_depth import coverage_scale
+
+    rng = np.random.default_rng(0)
+    # |e| / S of a Gaussian whose true std is 2.5 S: c = 2.5 meets 68 % and 95 % at once
+    assert coverage_scale([np.abs(rng.normal(0, 2.5, 200_000))]) == pytest.approx(2.5, rel=0.01)
+    # two groups at 1 and 3: a compromise between them, the same whatever their sizes
+    from scipy.stats import halfnorm
+
+    q = halfnorm.ppf((np.arange(100_000) + 0.5) / 100_000)  # exact |N(0, 1)| quantiles
+    c = coverage_scale([q, 3 * q])
+    assert 1.0 < c < 3.0
+    assert coverage_scale([q[::20], 3 * q]) == pytest.approx(c, rel=0.01)
+    lap = np.abs(rng.laplace(0, 1, 200_000))  # heavier tails: 68 / 95 cannot both be met
+    c = coverage_scale([lap])
+    within1, within2 = np.mean(lap < c), np.mean(lap < 2 * c)
+    assert within1 > 0.68 and within2 < 0.95
+    assert coverage_scale([]) == 1.0
+
+
+def test_recalibrating_needs_init_weights():
+    from neslam.nets.train_depth import _check
+
+    args = argparse.Namespace(train_scenes=1, val_scenes=1, views=2, batch=1, threads=1,
+                              iters=0, init=None, lr=1e-3, missing_weight=0.0, real_frac=0.5,
+                              real_val_frac=0.15, time_limit=1.0)
+    with pytest.raises(ConfigError, match="iters"):
+        _check(args)
+    args.init = "weights.pt"
+    _check(args)  # iters 0 with --init: calibrate those weights only
+
+
 def test_completion_loss_missing_weight_adds_the_hole_nll():
     import torch
 

@@ -72,6 +72,18 @@ def test_learned_prior_from_config_fills_holes_with_floored_std(tiny_room):
     assert (D[ok] - clean[ok]).abs().median() < 0.05
 
 
+def test_learned_prior_without_hole_filling_keeps_the_sensor_holes(tiny_room):
+    from neslam.data import open_dataset
+
+    f = open_dataset(tiny_room)[0]
+    dense, _ = prior_from_config(PriorConfig(kind="learned"))(f)
+    D, S = prior_from_config(PriorConfig(kind="learned", fill_holes=False))(f)
+    holes = torch.from_numpy(f.depth == 0)
+    assert holes.any() and (D[holes] == 0).all() and (dense[holes] > 0).any()
+    assert torch.equal(D[~holes], dense[~holes])  # the measured pixels are denoised alike
+    assert torch.isfinite(S).all()
+
+
 def test_learned_prior_falls_back_to_the_sensor_prior_on_too_sparse_depth(tmp_path):
     d = np.zeros((30, 40), np.float32)
     d[3, 4] = 1.5  # 1 of 1200 pixels: under min_valid (1 %)

@@ -429,3 +429,17 @@ def test_render_errors_benchmark_splits_the_runs_own_depth_l1(seq_run, tmp_path)
     k = res["front_points"]
     assert k["disagree_pct"] + k["free_only_pct"] + k["unseen_pct"] <= 100.0 + 1e-6
     assert (tmp_path / "re" / "results.md").read_text().startswith("# Honest Depth L1")
+
+
+def test_render_errors_benchmark_scores_against_the_pseudo_gt(seq_run, tmp_path):
+    bench = load_benchmark("render_errors")
+    out, _, _ = seq_run
+    assert bench.main([str(out), "--out", str(tmp_path / "re"), "--reference", "pseudo-gt",
+                       "--pgt-cache", str(tmp_path / "pgt")]) == 0
+    res = json.loads((tmp_path / "re" / "results.json").read_text())
+    frame_ref = json.loads((out / "metrics.json").read_text())["image"]
+    assert res["reference"] == "pseudo-gt" and list((tmp_path / "pgt").glob("pgt_*.npz"))
+    b = res["breakdown"]
+    # scored on the trusted pseudo-GT pixels, not on the frames' own depth
+    assert 0 < b["pixels"] and np.isfinite(b["depth_l1_cm"])
+    assert b["depth_l1_cm"] != pytest.approx(frame_ref["depth_l1_cm"], rel=1e-6)

@@ -63,6 +63,7 @@ prior:
   floor: 0.01
   constant: 0.02
   weights: ''
+  fill_holes: true
   online: false
   online_lr: 1.0e-05
   online_rays: 1024
