@@ -42,7 +42,7 @@ from neslam.data.synth import NOISE_PRESETS, add_depth_noise
 from neslam.nets import LearnedDepthPrior
 from neslam.nets.depth_completion import DepthCompletionNet
 from neslam.nets.depth_data import render_scene
-from neslam.nets.pseudo_depth import load_or_make
+from neslam.nets.pseudo_depth import load_or_make, target_depth
 
 BENCH_SEED0 = 950  # training uses 100.., validation 900..
 
@@ -139,7 +139,7 @@ def run_real(prior, data: str, cache: str, online: bool = False) -> dict:
     """:func:`score_frames` on a real recording against its TSDF pseudo-GT
     (:mod:`neslam.nets.pseudo_depth`); the input is the sensor's own depth."""
     z = load_or_make(data, cache)
-    target = np.where(z["valid"], z["depth"], 0.0).astype(np.float32)
+    target = target_depth(z)
     triples = [(z["color"][i].astype(np.float32), z["raw"][i], target[i])
                for i in range(len(target))]
     return score_frames(prior, triples, f"bench {Path(data).name}", online)

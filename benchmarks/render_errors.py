@@ -136,13 +136,13 @@ def main(argv=None) -> int:
                       o.eval_passes, o.render_chunk)
     refs_of = None
     if args.reference == "pseudo-gt":
-        from neslam.nets.pseudo_depth import load_or_make
+        from neslam.nets.pseudo_depth import load_or_make, target_depth
 
         if (run.dataset.get("stride") or 1) != 1:
             raise SystemExit("--reference pseudo-gt needs a run over every frame (stride 1)")
         z = load_or_make(run.dataset["root"], args.pgt_cache,
                          resolution=(ds.intrinsics.width, ds.intrinsics.height))
-        refs_of = np.where(z["valid"], z["depth"], 0.0)
+        refs_of = target_depth(z)
     pos_of = {idx: k for k, idx in enumerate(st.indices)}
     views = eval_indices(st.indices, o.eval_views)
     errs, refs, front = [], [], []

@@ -150,12 +150,12 @@ def load_real_banks(dirs, cache_dir, val_frac: float = 0.15,
                     progress: bool = True) -> tuple[RealBank | None, RealBank | None]:
     """Pseudo-GT banks of the recordings ``dirs``: the first ``1 - val_frac`` of each one's
     frames for training, the rest (a disjoint later stretch) for validation."""
-    from neslam.nets.pseudo_depth import load_or_make
+    from neslam.nets.pseudo_depth import load_or_make, target_depth
 
     parts = {"train": [], "val": []}
     for d in dirs:
         z = load_or_make(d, cache_dir, progress=progress)
-        target = np.where(z["valid"], z["depth"], 0.0).astype(np.float32)
+        target = target_depth(z)
         n = len(target)
         cut = n - max(1, int(round(val_frac * n))) if val_frac > 0 else n
         if cut < 1:

@@ -70,8 +70,15 @@ class LearnedDepthPrior:
         d = torch.from_numpy(np.ascontiguousarray(depth))[None, None]
         return rgb.to(self.device), d.to(self.device)
 
+    @staticmethod
+    def valid_fraction(depth) -> float:
+        """Share of the pixels of ``depth`` (array or tensor, 0 / non-finite = missing) with
+        a reading: below ``min_valid`` there is no learned prior."""
+        d = torch.as_tensor(depth)
+        return float((torch.isfinite(d) & (d > 0)).float().mean())
+
     def _has_enough_depth(self, d: torch.Tensor) -> bool:
-        frac = float((torch.isfinite(d) & (d > 0)).float().mean())
+        frac = self.valid_fraction(d)
         if frac < self.min_valid:
             warnings.warn(f"only {frac:.2%} of the depth is valid: no learned prior for this "
                           "frame (D = S = 0)", RuntimeWarning, stacklevel=3)

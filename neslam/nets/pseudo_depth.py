@@ -138,6 +138,12 @@ def pseudo_gt_depth(dataset, poses: np.ndarray | None = None,
     return out
 
 
+def target_depth(pgt: dict) -> np.ndarray:
+    """The training / scoring target ``(N, H, W)`` float32 of a :func:`pseudo_gt_depth`
+    result: the fused depth where trusted, 0 elsewhere."""
+    return np.where(pgt["valid"], pgt["depth"], 0.0).astype(np.float32)
+
+
 def load_or_make(data_dir: str | Path, cache_dir: str | Path, resolution=(320, 240),
                  cfg: PseudoDepthConfig | None = None, progress: bool = True) -> dict:
     """:func:`pseudo_gt_depth` of the recording at ``data_dir``, cached as one ``.npz``."""

@@ -115,32 +115,31 @@ def validation_set(bank, seed: int = 12345) -> list:
 
 
 @torch.no_grad()
+def _outputs(net: DepthCompletionNet, samples):
+    """The net's outputs on each full frame of ``samples`` in eval mode (its mode is put
+    back after), as ``(out, noisy (H, W) numpy, target (1, 1, H, W) tensor)``."""
+    was = net.training
+    net.eval()
+    try:
+        for color, noisy, clean in samples:
+            rgb, d, gt = batch_tensors([(color, noisy, clean)])
+            yield net(rgb, d), noisy, gt
+    finally:
+        net.train(was)
+
+
 def evaluate(net: DepthCompletionNet, samples) -> dict:
     """Pooled :func:`summarize_errors` of the net on full frames (eval mode)."""
-    was = net.training
-    net.eval()
-    parts = []
-    for color, noisy, clean in samples:
-        rgb, d, _ = batch_tensors([(color, noisy, clean)])
-        out = net(rgb, d)
-        parts.append(completion_errors(out["depth"][0, 0].numpy(), out["std"][0, 0].numpy(),
-                                       noisy, clean))
-    net.train(was)
-    return summarize_errors(parts)
+    return summarize_errors([
+        completion_errors(out["depth"][0, 0].numpy(), out["std"][0, 0].numpy(), noisy,
+                          gt[0, 0].numpy())
+        for out, noisy, gt in _outputs(net, samples)])
 
 
-@torch.no_grad()
 def normalised_errors(net: DepthCompletionNet, samples) -> np.ndarray:
     """``|D - D_gt| / S`` of the net on every target pixel of ``samples``, flattened."""
-    was = net.training
-    net.eval()
-    parts = []
-    for color, noisy, clean in samples:
-        rgb, d, gt = batch_tensors([(color, noisy, clean)])
-        out = net(rgb, d)
-        m = gt > 0
-        parts.append(((out["depth"] - gt)[m].abs() / out["std"][m]).double().numpy())
-    net.train(was)
+    parts = [((out["depth"] - gt)[gt > 0].abs() / out["std"][gt > 0]).double().numpy()
+             for out, _, gt in _outputs(net, samples)]
     return np.concatenate(parts) if parts else np.zeros(0)
 
 

@@ -94,8 +94,7 @@ class NetworkDepthPrior:
         self.fallbacks = 0
 
     def __call__(self, frame):
-        d = clean_depth(frame.depth)
-        frac = float((d > 0).float().mean())
+        frac = self.net_prior.valid_fraction(frame.depth)
         if frac < self.net_prior.min_valid:
             self.fallbacks += 1
             log.info(f"frame {frame.index}: {frac:.2%} of the depth is valid, too sparse for the "
@@ -104,7 +103,7 @@ class NetworkDepthPrior:
         D, S = self.net_prior(frame)
         D, S = torch.as_tensor(D), torch.as_tensor(S)
         if not self.fill_holes:  # denoise only: the sensor's holes stay holes
-            D = torch.where(d.to(D.device) > 0, D, torch.zeros_like(D))
+            D = torch.where(clean_depth(frame.depth).to(D.device) > 0, D, torch.zeros_like(D))
         # same lower bound on S as the sensor prior, where the net gave a prior at all
         return D, torch.where(D > 0, S.clamp(min=self.floor), S)
 
