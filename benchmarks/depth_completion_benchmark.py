@@ -35,32 +35,15 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import torch
-from scipy import ndimage
 from tqdm import tqdm
 
 from neslam.data.synth import NOISE_PRESETS, add_depth_noise
 from neslam.nets import LearnedDepthPrior
-from neslam.nets.depth_completion import DepthCompletionNet
+from neslam.nets.depth_completion import DepthCompletionNet, inpaint_fill_np, nearest_fill_np
 from neslam.nets.depth_data import render_scene
 from neslam.nets.pseudo_depth import load_or_make, target_depth
 
 BENCH_SEED0 = 950  # training uses 100.., validation 900..
-
-
-def nearest_fill(depth: np.ndarray) -> np.ndarray:
-    """Every missing pixel takes the value of the nearest valid pixel."""
-    valid = depth > 0
-    if not valid.any():
-        return depth.copy()
-    _, (iy, ix) = ndimage.distance_transform_edt(~valid, return_indices=True)
-    return depth[iy, ix]
-
-
-def inpaint_fill(depth: np.ndarray, method: int, radius: int = 5) -> np.ndarray:
-    """cv2.inpaint on 16-bit depth (0.2 mm steps; Telea on float32 overshoots below 0)."""
-    u16 = np.clip(np.round(depth * 5000), 0, 65535).astype(np.uint16)
-    out = cv2.inpaint(u16, (depth <= 0).astype(np.uint8), radius, method)
-    return out.astype(np.float32) / 5000
 
 
 def errors(pred: np.ndarray, clean: np.ndarray, mask: np.ndarray) -> tuple[float, float, int]:
@@ -77,15 +60,19 @@ def pool(acc: dict) -> dict:
     return out
 
 
-def score_frames(prior, triples, desc: str, online: bool = False) -> dict:
+def score_frames(prior, triples, desc: str, online: bool = False,
+                 never: np.ndarray | None = None) -> dict:
     """Net vs raw input and classical fillers on ``(color, input depth, target)`` triples.
 
     Target pixels (``target > 0``) whose input has a reading score the denoising, the rest
-    the hole filling.
+    the hole filling. With ``never (H, W)`` (pixels no frame of the recording measures: the
+    registered depth's borders) the holes are also scored split into ``missing_border`` and
+    ``missing_interior``.
     """
-    acc = {k: [0.0, 0.0, 0] for k in ("valid/net", "valid/raw", "missing/net",
-                                      "missing/inpaint_telea", "missing/inpaint_ns",
-                                      "missing/nearest")}
+    fillers = ("net", "inpaint_telea", "inpaint_ns", "nearest")
+    groups = ["missing"] + (["missing_border", "missing_interior"] if never is not None else [])
+    acc = {k: [0.0, 0.0, 0] for k in ("valid/net", "valid/raw")}
+    acc.update({f"{g}/{f}": [0.0, 0.0, 0] for g in groups for f in fillers})
     inside = {"1s": 0, "2s": 0, "n": 0, "1s_valid": 0, "n_valid": 0, "1s_missing": 0,
               "n_missing": 0}
     ms, cpu_ms = [], []
@@ -98,14 +85,19 @@ def score_frames(prior, triples, desc: str, online: bool = False) -> dict:
         cpu_ms.append(1000 * (time.process_time() - c))
         gt = clean > 0
         valid, missing = gt & (noisy > 0), gt & (noisy <= 0)
-        fills = {"net": D, "inpaint_telea": inpaint_fill(noisy, cv2.INPAINT_TELEA),
-                 "inpaint_ns": inpaint_fill(noisy, cv2.INPAINT_NS), "nearest": nearest_fill(noisy)}
+        fills = {"net": D, "inpaint_telea": inpaint_fill_np(noisy, cv2.INPAINT_TELEA),
+                 "inpaint_ns": inpaint_fill_np(noisy, cv2.INPAINT_NS),
+                 "nearest": nearest_fill_np(noisy)}
         for key, pred in (("valid/net", D), ("valid/raw", noisy)):
             for j, v in enumerate(errors(pred, clean, valid)):
                 acc[key][j] += v
+        masks = {"missing": missing}
+        if never is not None:
+            masks.update(missing_border=missing & never, missing_interior=missing & ~never)
         for name, pred in fills.items():
-            for j, v in enumerate(errors(pred, clean, missing)):
-                acc[f"missing/{name}"][j] += v
+            for g, m in masks.items():
+                for j, v in enumerate(errors(pred, clean, m)):
+                    acc[f"{g}/{name}"][j] += v
         err = np.abs(D - clean)
         for tag, m in (("", gt), ("_valid", valid), ("_missing", missing)):
             inside["1s" + tag] += int((err[m] < S[m]).sum())
@@ -142,7 +134,8 @@ def run_real(prior, data: str, cache: str, online: bool = False) -> dict:
     target = target_depth(z)
     triples = [(z["color"][i].astype(np.float32), z["raw"][i], target[i])
                for i in range(len(target))]
-    return score_frames(prior, triples, f"bench {Path(data).name}", online)
+    return score_frames(prior, triples, f"bench {Path(data).name}", online,
+                        never=(z["raw"] <= 0).all(0))
 
 
 def slam_comparison(data: str, frames: int | None, overrides: list[str], out_dir: Path,

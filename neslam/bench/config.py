@@ -37,6 +37,7 @@ class MethodSpec:
     config: str | None = None  # neslam: YAML
     datasets: list[str] | None = None  # run only on these dataset names
     repeats: int | None = None  # timing repeats; default the suite's
+    system: str | None = None  # neslam: a system preset (neslam, nice-slam) under ``set``
 
 
 @dataclass
@@ -128,12 +129,20 @@ def parse_method(d: dict, i: int) -> MethodSpec:
         sets = [f"{k}={v}" for k, v in sets.items()]
     if not all(isinstance(s, str) and "=" in s for s in sets):
         raise ConfigError(f"{where}.set", f"must be a list of 'key=value', got {sets!r}")
+    system = d.get("system")
+    if system is not None:
+        from neslam.slam.config import SYSTEMS
+
+        if d["type"] != "neslam" or system not in SYSTEMS:
+            raise ConfigError(f"{where}.system", f"one of {list(SYSTEMS)}, for neslam rows "
+                                                 f"only, got {system!r}")
     ds = d.get("datasets")
     if ds is not None and not (isinstance(ds, list) and all(isinstance(x, str) for x in ds)):
         raise ConfigError(f"{where}.datasets", f"must be a list of dataset names, got {ds!r}")
     return MethodSpec(name=d["name"], type=d["type"], options=dict(opts),
                       poses=str(d.get("poses", "gt")), set=list(sets), config=d.get("config"),
-                      datasets=ds, repeats=_pos_int(d.get("repeats"), f"{where}.repeats", True))
+                      datasets=ds, repeats=_pos_int(d.get("repeats"), f"{where}.repeats", True),
+                      system=system)
 
 
 def parse_config(data: dict) -> BenchConfig:

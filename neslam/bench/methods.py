@@ -131,7 +131,7 @@ def run_neslam(dataset, spec, ctx: Context) -> MethodOutput:
     # no config named: the dataset kind's preset, exactly what `neslam run` would use
     path = spec.config or default_config_path(dataset_kind(dataset))
     try:
-        cfg = load_config(path, overrides=[*spec.set, f"seed={ctx.seed}"])
+        cfg = load_config(path, overrides=[*spec.set, f"seed={ctx.seed}"], system=spec.system)
     except ConfigError as e:
         # an ablation flag the system does not have (yet) is a missing part, not a typo here
         raise NotAvailable(str(e)) from None

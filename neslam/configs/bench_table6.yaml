@@ -25,19 +25,15 @@ datasets:
     optional: true
 
 methods:
-  - {name: "full", type: neslam, set: ["tracking.selector=keypoints", "prior.kind=learned"]}
+  # system: neslam = keypoint tracking on D_theta's (D, S) (neslam/configs/systems/)
+  - {name: "full", type: neslam, system: neslam}
   # (a) raw sensor depth with the sensor model S instead of D_theta's dense depth
-  - {name: "(a) w/o D_theta", type: neslam,
-     set: ["tracking.selector=keypoints", "prior.kind=sensor"]}
+  - {name: "(a) w/o D_theta", type: neslam, system: neslam, set: ["prior.kind=sensor"]}
   # (b) occupancy field: maps with the rendering losses alone
-  - {name: "(b) w/o SDF", type: neslam,
-     set: ["tracking.selector=keypoints", "prior.kind=learned", "field.sdf=false"]}
-  - {name: "(c) w/o refinement", type: neslam,
-     set: ["tracking.selector=keypoints", "prior.kind=learned", "refine.enabled=false"]}
-  - {name: "(d) w/o patch loss", type: neslam,
-     set: ["tracking.selector=keypoints", "prior.kind=learned", "tracking.patch_loss=false"]}
+  - {name: "(b) w/o SDF", type: neslam, system: neslam, set: ["field.sdf=false"]}
+  - {name: "(c) w/o refinement", type: neslam, system: neslam, set: ["refine.enabled=false"]}
+  - {name: "(d) w/o patch loss", type: neslam, system: neslam, set: ["tracking.patch_loss=false"]}
   # (e) the keypoint initialisation is the ICP term's closed-form minimiser: off with it
-  - {name: "(e) w/o ICP", type: neslam,
-     set: ["tracking.selector=keypoints", "prior.kind=learned", "tracking.icp_weight=0",
-           "tracking.init_from_keypoints=false"]}
-  - {name: "NICE-SLAM-like", type: neslam, set: ["tracking.selector=random", "prior.kind=sensor"]}
+  - {name: "(e) w/o ICP", type: neslam, system: neslam,
+     set: ["tracking.icp_weight=0", "tracking.init_from_keypoints=false"]}
+  - {name: "NICE-SLAM-like", type: neslam, system: nice-slam}

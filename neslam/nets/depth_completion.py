@@ -14,8 +14,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy import ndimage
 from torch import nn
 
 from neslam.errors import ConfigError, DataError, ShapeError
@@ -44,6 +46,7 @@ class DepthNetConfig:
     dilation: int = 1
     blocks: int = 1  # residual blocks per encoder level
     std_scale: float = 1.0  # post-hoc calibration of the final S, fitted on held-out scenes
+    base_fill: str = "pyramid"  # the classical hole fill the depth head corrects: key of BASE_FILLS
 
     def __post_init__(self) -> None:
         if self.width not in WIDTHS:
@@ -56,6 +59,9 @@ class DepthNetConfig:
             raise ConfigError("iterations", f"must be >= 0, got {self.iterations}")
         if not self.std_scale > 0:
             raise ConfigError("std_scale", f"must be > 0, got {self.std_scale}")
+        if self.base_fill not in BASE_FILLS:
+            raise ConfigError("base_fill",
+                              f"must be one of {sorted(BASE_FILLS)}, got {self.base_fill!r}")
 
     @classmethod
     def from_dict(cls, d: dict) -> DepthNetConfig:
@@ -115,6 +121,46 @@ def masked_pyramid_fill(depth: torch.Tensor, levels: int | None = None) -> torch
         up = F.interpolate(fill, size=num.shape[-2:], mode="bilinear", align_corners=False)
         fill = torch.where(den > 0, num / den.clamp_min(1e-8), up)
     return fill
+
+
+def nearest_fill_np(depth: np.ndarray) -> np.ndarray:
+    """Nearest-valid-pixel fill ``(H, W) -> (H, W)``: each hole (``<= 0``) takes the value of
+    the valid pixel nearest to it (Euclidean). An image with no valid pixel is returned as is.
+    """
+    valid = depth > 0
+    if valid.all() or not valid.any():
+        return depth.copy()
+    _, (iy, ix) = ndimage.distance_transform_edt(~valid, return_indices=True)
+    return depth[iy, ix]
+
+
+def inpaint_fill_np(depth: np.ndarray, method: int | None = None, radius: int = 5) -> np.ndarray:
+    """``cv2.inpaint`` of the holes (``<= 0``) of ``(H, W)`` metres (default Telea's method),
+    on 16-bit depth in 0.2 mm steps: on float32 Telea overshoots below 0."""
+    import cv2
+
+    method = cv2.INPAINT_TELEA if method is None else method
+    u16 = np.clip(np.round(depth * 5000), 0, 65535).astype(np.uint16)
+    out = cv2.inpaint(u16, (depth <= 0).astype(np.uint8), radius, method)
+    return out.astype(np.float32) / 5000
+
+
+def _per_image(fill_np):
+    """A ``(H, W)`` numpy fill as a ``(B, 1, H, W)`` tensor op (computed on the CPU, returned
+    on the input's device; the input is data, so no gradient flows)."""
+    def fill(depth: torch.Tensor) -> torch.Tensor:
+        d = depth.detach().cpu().float().numpy()
+        out = np.stack([fill_np(d[b, 0])[None] for b in range(d.shape[0])])
+        return torch.from_numpy(out).to(depth)
+    return fill
+
+
+nearest_fill = _per_image(nearest_fill_np)
+inpaint_fill = _per_image(inpaint_fill_np)
+
+# Unlike the pyramid's averages, nearest and Telea never blend the two sides of a depth edge
+# far into a hole, which is where most sensor holes lie
+BASE_FILLS = {"pyramid": masked_pyramid_fill, "nearest": nearest_fill, "telea": inpaint_fill}
 
 
 def gaussian_nll(
@@ -197,7 +243,7 @@ class DepthCompletionNet(nn.Module):
     def _forward_padded(self, rgb, depth):
         cfg, K = self.cfg, self.cfg.neighbours
         valid = (depth > 0).to(depth.dtype)
-        filled = masked_pyramid_fill(depth) / cfg.max_depth
+        filled = BASE_FILLS[cfg.base_fill](depth) / cfg.max_depth
         d_n = depth / cfg.max_depth
         dch = torch.cat([d_n, valid, filled], dim=1)
         x = F.pixel_unshuffle(torch.cat([(rgb - 0.5) / 0.25, dch], dim=1), 2)

@@ -59,6 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--missing-weight", type=float, default=0.0,
                         help="extra weight of the NLL on pixels whose input depth is missing "
                              "(hole filling; 0 = every valid target pixel counts the same)")
+    parser.add_argument("--l1-weight", type=float, default=0.0,
+                        help="weight of the depth's L1 (cm) beside the NLL (holes weighted by "
+                             "--missing-weight too)")
+    parser.add_argument("--freeze-bn", action="store_true",
+                        help="batch norms keep --init's running statistics (fine-tuning)")
     parser.add_argument("--real", action="append", default=[], metavar="DIR",
                         help="a real recording with ground-truth poses (repeatable): its frames "
                              "train on TSDF-fused pseudo-GT depth (neslam.nets.pseudo_depth)")
@@ -69,6 +74,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pgt-cache", default="runs/pseudo_depth", help="pseudo-GT cache")
     parser.add_argument("--init", default=None,
                         help="start from this weight file (fine-tuning); its config wins")
+    parser.add_argument("--base-fill", default=None, choices=("pyramid", "nearest", "telea"),
+                        help="classical hole fill the depth head corrects (default: --init's, "
+                             "else pyramid)")
     parser.add_argument("--calibrate", default="nll", choices=("nll", "coverage"),
                         help="how the final std_scale is fitted on the validation frames: "
                              "minimal Gaussian NLL, or shares within S / 2S nearest 68 / 95 %%")
@@ -93,8 +101,10 @@ def _check(args) -> None:
                                    f"got {args.iters}")
     if not (math.isfinite(args.lr) and args.lr > 0):
         raise ConfigError("lr", f"must be > 0, got {args.lr}")
-    if not (math.isfinite(args.missing_weight) and args.missing_weight >= 0):
-        raise ConfigError("missing-weight", f"must be >= 0, got {args.missing_weight}")
+    for name in ("missing_weight", "l1_weight"):
+        v = getattr(args, name, 0.0)
+        if not (math.isfinite(v) and v >= 0):
+            raise ConfigError(name.replace("_", "-"), f"must be >= 0, got {v}")
     if not 0.0 <= args.real_frac <= 1.0:
         raise ConfigError("real-frac", f"must be in [0, 1], got {args.real_frac}")
     if not 0.0 <= args.real_val_frac < 1.0:
@@ -172,13 +182,37 @@ def coverage_scale(groups, targets=((1.0, 0.68), (2.0, 0.95))) -> float:
     return float(cs[int(np.argmin(cost))])
 
 
+def train_mode(net: torch.nn.Module, freeze_bn: bool = False) -> None:
+    """``net.train()``; with ``freeze_bn`` its batch norms stay in eval mode: they normalise
+    with the running statistics they start with, as at inference, instead of those of a
+    4-crop batch whose mix of real and synthetic frames changes every step."""
+    net.train()
+    if freeze_bn:
+        for m in net.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
+
+
+def depth_l1_cm(depth: torch.Tensor, target: torch.Tensor,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean ``|D - D_gt|`` in centimetres over valid target pixels (as :func:`gaussian_nll`)."""
+    valid = torch.isfinite(target) & (target > 0)
+    if mask is not None:
+        valid &= mask.to(torch.bool)
+    err = (depth - torch.where(valid, target, depth.detach())).abs() * valid
+    return 100.0 * err.sum() / valid.sum().clamp_min(1)
+
+
 def completion_loss(out: dict, noisy: torch.Tensor, clean: torch.Tensor,
-                    missing_weight: float = 0.0) -> torch.Tensor:
+                    missing_weight: float = 0.0, l1_weight: float = 0.0) -> torch.Tensor:
     """Training loss: NLL of the refined ``(D, S)`` plus half that of ``(D_ini, S_ini)``.
 
     With ``missing_weight > 0`` the pixels whose input was missing (``noisy <= 0``) add
     ``missing_weight`` times their own mean NLL. They are 7-20 % of a frame, so in the plain
     mean the net can settle for hole fills barely better than nearest-neighbour.
+    ``l1_weight`` adds that times the depth's L1 in cm (holes weighted as in the NLL): the
+    NLL's pull on D is ``e / S^2``, so where the fill is far off the net can buy a large S
+    instead of a better D; the L1 term pulls D by the same amount whatever S is.
     """
     missing = ~(noisy > 0)
     loss = 0.0
@@ -186,6 +220,11 @@ def completion_loss(out: dict, noisy: torch.Tensor, clean: torch.Tensor,
         term = gaussian_nll(out[d_key], out[s_key], clean)
         if missing_weight > 0:
             term = term + missing_weight * gaussian_nll(out[d_key], out[s_key], clean, missing)
+        if l1_weight > 0:
+            l1 = depth_l1_cm(out[d_key], clean)
+            if missing_weight > 0:
+                l1 = l1 + missing_weight * depth_l1_cm(out[d_key], clean, missing)
+            term = term + l1_weight * l1
         loss = loss + w * term
     return loss
 
@@ -223,10 +262,14 @@ def train(args) -> dict:
             m.update({f"real_{k}": v for k, v in evaluate(net, real_val_samples).items()})
         return m
 
+    base_fill = getattr(args, "base_fill", None)
     if args.init:
         net = DepthCompletionNet.from_pretrained(args.init).train()
+        if base_fill:  # the weights carry over; the head learns to correct the new fill
+            net.cfg.base_fill = base_fill
     else:
-        net = DepthCompletionNet(DepthNetConfig(width=args.width, iterations=args.iterations))
+        net = DepthCompletionNet(DepthNetConfig(width=args.width, iterations=args.iterations,
+                                                base_fill=base_fill or "pyramid"))
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-4)
     budget = args.time_limit * 60.0
     t1 = time.perf_counter()
@@ -248,8 +291,10 @@ def train(args) -> dict:
                 i = int(rng.integers(0, len(train_bank)))
                 samples.append(make_sample(train_bank.color[i], train_bank.depth[i], rng, crop))
         rgb, noisy, clean = batch_tensors(samples)
+        train_mode(net, getattr(args, "freeze_bn", False))
         out = net(rgb, noisy)
-        loss = completion_loss(out, noisy, clean, args.missing_weight)
+        loss = completion_loss(out, noisy, clean, args.missing_weight,
+                               getattr(args, "l1_weight", 0.0))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)

@@ -23,6 +23,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "dataset and config)")
     p.add_argument("--device", help="cpu or cuda (overrides the config)")
     p.add_argument("--seed", type=int, help="seed (overrides the config)")
+    from neslam.slam.config import SYSTEMS
+
+    p.add_argument("--system", choices=SYSTEMS,
+                   help="which system runs, laid over the dataset kind's preset: 'neslam' (the "
+                        "paper's: keypoint tracking, learned depth prior) or 'nice-slam' (random "
+                        "pixels, sensor depth); default: the preset's own choice (README)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set mapping.iters=40 (repeatable)")
     p.add_argument("--mapping-only", action="store_true",
@@ -46,17 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_resolution(text: str | None):
-    from neslam.errors import ConfigError
+    from neslam.slam.config import size
 
-    if not text:
-        return None
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ConfigError("resolution", f"expected WIDTHxHEIGHT, got '{text}'") from None
-    if w <= 0 or h <= 0:
-        raise ConfigError("resolution", f"must be positive, got '{text}'")
-    return w, h
+    return size(text)
 
 
 def default_config_path(kind: str) -> Path:
@@ -79,24 +77,19 @@ def main(args: argparse.Namespace) -> int:
 
     if is_realsense(args.data):
         return _run_live(args)
-    from neslam.data import open_dataset
-    from neslam.slam.config import load_config
-    from neslam.slam.system import NeSLAM, dataset_kind
+    from neslam.slam.system import NeSLAM
 
-    resolution = parse_resolution(args.resolution)
-    overrides = _overrides(args)
-    dataset = open_dataset(args.data, resolution=resolution, stride=args.stride,
-                           max_frames=args.max_frames)
-    kind = dataset_kind(dataset)
-    path = args.config or default_config_path(kind)
-    cfg = load_config(path, overrides)
+    dataset, kind, path, cfg = open_run(args.data, parse_resolution(args.resolution),
+                                        args.stride, args.max_frames, args.config,
+                                        _overrides(args), args.system)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else (
         Path("runs") / "slam" / f"{Path(args.data).resolve().name}-{stamp}")
     slam = NeSLAM(cfg)  # checks the device before anything is written
     slam.command = getattr(args, "argv", None)
-    print(f"neslam run: {len(dataset)} frames of {args.data} ({kind}), config "
-          f"{path or 'defaults'}, out {out}")
+    intr = dataset.intrinsics
+    print(f"neslam run: {len(dataset)} frames of {args.data} ({kind}) at {intr.width}x"
+          f"{intr.height}, config {path or 'defaults'}, out {out}")
     _attach_viewer(slam, dataset, args)
     try:
         metrics = slam.run(dataset, out, overwrite=args.overwrite)
@@ -107,6 +100,26 @@ def main(args: argparse.Namespace) -> int:
         _close_viewer(slam, args)
     print(json.dumps(summary(metrics), indent=2))
     return 0
+
+
+def open_run(data, resolution, stride: int = 1, max_frames: int | None = None,
+             config=None, overrides: list[str] | None = None, system: str | None = None):
+    """The dataset and config ``neslam run`` works on: ``(dataset, kind, config path,
+    SLAMConfig)``. The config is the dataset kind's preset unless ``config`` names one; the
+    frames are resized to ``resolution (W, H)``, else to the config's ``resolution`` (the TUM
+    preset's 320x240), else left at their own size."""
+    from neslam.data import open_dataset
+    from neslam.slam.config import load_config
+    from neslam.slam.system import dataset_kind
+
+    dataset = open_dataset(data, resolution=resolution, stride=stride, max_frames=max_frames)
+    kind = dataset_kind(dataset)
+    path = config or default_config_path(kind)
+    cfg = load_config(path, overrides, system=system)
+    if resolution is None and cfg.resolution:
+        dataset = open_dataset(data, resolution=parse_resolution(cfg.resolution), stride=stride,
+                               max_frames=max_frames)
+    return dataset, kind, path, cfg
 
 
 def _overrides(args: argparse.Namespace) -> list[str]:
@@ -139,7 +152,8 @@ def _run_live(args: argparse.Namespace) -> int:
     overrides = _overrides(args)
     # a hand-held real camera at 30 fps, like TUM's: its preset, until one is measured here
     path = args.config or default_config_path("tum")
-    cfg = load_config(path, overrides)
+    cfg = load_config(path, overrides, system=args.system)
+    resolution = resolution or parse_resolution(cfg.resolution)
     source = RealSenseSource.open(args.data, max_frames=args.max_frames)
     intr = source.intrinsics if resolution is None else source.intrinsics.resize(*resolution)
     out = Path(args.out) if args.out else (

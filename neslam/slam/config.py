@@ -126,6 +126,10 @@ class TrackingConfig:
     odometry_points: float = knob(
         1.0, "share of the valid pixels the odometry prior uses (OpenCV's default 0.07)",
         lo=0, hi=1, lo_open=True)
+    odometry_depth: str = knob(
+        "prior", "the depth the odometry prior reads: the depth prior's D (the net's denoised "
+        "depth with prior.kind=learned; the sensor's with the sensor prior) or the sensor's",
+        choices=("prior", "sensor"))
     # --- keypoint tracking (Sec. III-D/E) ---------------------------------------------------
     selector: str = knob(
         "random", "tracking pixels: random valid-depth pixels, or the keypoint net's detections "
@@ -356,6 +360,9 @@ class SLAMConfig:
         "parallel", "parallel: tracking and mapping threads on a fixed schedule; sequential: one "
         "thread", choices=("sequential", "parallel"))
     mapping_only: bool = knob(False, "map with ground-truth poses, no tracking")
+    resolution: str = knob(
+        "", "WIDTHxHEIGHT `neslam run` resizes a folder's frames to when --resolution is not "
+        "given ('' = their own size); datasets opened in code and bench rows keep theirs")
     threads: int = knob(1, "torch intra-op threads; 0 = torch's default", lo=0, hi=256)
     field: FieldConfig = dc_field(default_factory=FieldConfig)
     decoder_weights: str = knob("", "pretrained geometry decoders; empty = the shipped file")
@@ -414,6 +421,8 @@ class SLAMConfig:
                 sec.validate(f"{f.name}.")
             elif dataclasses.is_dataclass(sec):
                 check_knobs(sec, f"{f.name}.")
+        if self.resolution:
+            size(self.resolution)
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ConfigError("device", f"must be 'cpu' or 'cuda[:N]', got '{self.device}'")
         for name, sec in (("render", self.render), ("tracking", self.tracking)):
@@ -443,11 +452,41 @@ def iter_knobs(cfg: SLAMConfig):
 
 
 # --- loading -----------------------------------------------------------------------------------
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> SLAMConfig:
-    """Defaults, then the YAML file ``path`` (which may ``inherit:`` another), then overrides."""
+def size(text: str | None, field: str = "resolution") -> tuple[int, int] | None:
+    """``"320x240"`` -> ``(320, 240)``; ``""`` / None -> None; else a :class:`ConfigError`."""
+    if not text:
+        return None
+    try:
+        w, h = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise ConfigError(field, f"expected WIDTHxHEIGHT, got '{text}'") from None
+    if w <= 0 or h <= 0:
+        raise ConfigError(field, f"must be positive, got '{text}'")
+    return w, h
+
+
+SYSTEMS = ("neslam", "nice-slam")  # neslam/configs/systems/<name>.yaml
+
+
+def system_path(name: str) -> Path:
+    """The shipped system preset ``neslam/configs/systems/<name>.yaml``: which parts run
+    (tracker, depth prior), laid over a dataset kind's preset."""
+    if name not in SYSTEMS:
+        raise ConfigError("system", f"must be one of {list(SYSTEMS)}, got {name!r}")
+    from neslam.resources import config_path
+
+    return config_path("systems", f"{name}.yaml")
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None,
+                system: str | None = None) -> SLAMConfig:
+    """Defaults, then the YAML file ``path`` (which may ``inherit:`` another), then the system
+    preset ``system`` (:data:`SYSTEMS`), then overrides."""
     data: dict = {}
     if path is not None:
         data = read_yaml(path)
+    if system:
+        data = merge(data, read_yaml(system_path(system)))
     for item in overrides or []:
         key, value = parse_override(item)
         _set_path(data, key, value)

@@ -12,6 +12,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     what = s.add_mutually_exclusive_group()
     what.add_argument("--preset", help="a shipped preset: tum, replica, scannet, synthetic")
     what.add_argument("--config", help="a YAML config file")
+    s.add_argument("--system", help="a system preset laid over it: neslam, nice-slam")
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--markdown", action="store_true", help="a Markdown table (the README's)")
 
@@ -50,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
     from neslam.slam.config import load_config
 
     path = config_path("slam", f"{args.preset}.yaml") if args.preset else args.config
-    cfg = load_config(path, args.overrides)
+    cfg = load_config(path, args.overrides, system=args.system)
     if args.markdown:
         print(markdown(cfg))
         return 0

@@ -17,6 +17,7 @@ The system's frame loop then reads load -> prior -> track -> record -> map
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from typing import Callable
 
 import torch
@@ -96,9 +97,17 @@ class TrackingFrontEnd:
         with self.stage("detection"):
             return self.keypoints.detect(kf.color, kf.depth)
 
+    def odometry_frame(self, frame, kf):
+        """The frame the odometry prior reads: ``frame`` itself, or with
+        ``tracking.odometry_depth: prior`` a copy holding the depth prior's D (``kf.depth``)."""
+        if self.cfg.odometry_depth != "prior":
+            return frame
+        return dataclasses.replace(frame, depth=kf.depth.detach().float().cpu().numpy())
+
     def guess(self, frame, poses: list, stamps: list) -> tuple[torch.Tensor, bool]:
         """``(T_wc (4, 4) float64, odometry_ok)``: where tracking of ``frame`` starts, from the
-        trajectory so far (``poses``, their ``stamps``; at least one)."""
+        trajectory so far (``poses``, their ``stamps``; at least one). ``frame`` is what
+        :meth:`odometry_frame` gives."""
         ratio = interval_ratio([*stamps[-2:], float(frame.timestamp)])
         guess = constant_velocity(poses[-1], poses[-2] if len(poses) > 1 else None, ratio)
         if self.odometry is None:

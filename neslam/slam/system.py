@@ -648,7 +648,8 @@ class NeSLAM:
             self.mapper = Mapper.from_config(self.field, cfg, cfg.seed)
             self._track_field = self.field
         elif st.poses and not cfg.mapping_only:
-            guess, odometry_ok = front.guess(frame, st.poses, st.stamps)
+            guess, odometry_ok = front.guess(front.odometry_frame(frame, kf), st.poses,
+                                             st.stamps)
             if st.mapped == 0:
                 pose = guess  # nothing mapped yet: nothing to track against
             else:
@@ -657,7 +658,7 @@ class NeSLAM:
                 if not res.ok:
                     st.failures.append((frame.index, res.reason))
             kf.pose = pose.to(self.device).float()
-        front.remember(frame, det, kf.pose, pose)
+        front.remember(front.odometry_frame(frame, kf), det, kf.pose, pose)
         self._record(i, kf, pose)
         n_kf = len(st.keyframes)
         self._schedule(kf, jobs)

@@ -76,6 +76,17 @@ def test_shipped_table6_config_parses():
     assert names[0] == "full" and "NICE-SLAM-like" in names and len(names) == 7
     assert {m.type for m in cfg.methods} == {"neslam"}
     assert [d.name for d in cfg.datasets][-1] == "tum_fr1_rpy_mid" and cfg.datasets[-1].optional
+    from neslam.slam.config import load_config
+
+    parts = {m.name: load_config(config_path("slam", "tum.yaml"), m.set, system=m.system)
+             for m in cfg.methods}
+    got = {n: (c.tracking.selector, c.prior.kind, c.field.sdf) for n, c in parts.items()}
+    assert got["full"] == ("keypoints", "learned", True)
+    assert got["(a) w/o D_theta"] == ("keypoints", "sensor", True)
+    assert got["(b) w/o SDF"] == ("keypoints", "learned", False)
+    assert got["NICE-SLAM-like"] == ("random", "sensor", True)
+    assert not parts["(c) w/o refinement"].refine.enabled
+    assert parts["(e) w/o ICP"].tracking.icp_weight == 0
 
 
 # --- planning and assembling, no runs -------------------------------------------------------

@@ -155,6 +155,9 @@ def test_peak_rss_sees_an_allocation():
     (lambda c: c["methods"][4].update(poses="nobody"), "methods[4].poses"),
     (lambda c: c.update(colour="blue"), "bench.colour"),
     (lambda c: c["methods"].append({"name": "orb", "type": "orb"}), "methods"),
+    (lambda c: c["methods"][0].update(system="nice-slam"), "methods[0].system"),  # not neslam
+    (lambda c: c["methods"].append({"name": "x", "type": "neslam", "system": "orb-slam"}),
+     "methods[6].system"),
 ])
 def test_bad_config_names_field(edit, field, tmp_path):
     c = tiny_config(tmp_path)

@@ -179,3 +179,33 @@ def test_completion_loss_missing_weight_adds_the_hole_nll():
     assert float(completion_loss(out, noisy, clean, 2.0)) == pytest.approx(float(expected))
     # with no hole in the input the weight changes nothing
     assert float(completion_loss(out, clean, clean, 2.0)) == pytest.approx(float(plain))
+
+
+def test_completion_loss_l1_term_is_the_depth_error_in_cm():
+    import torch
+
+    from neslam.nets.train_depth import completion_loss
+
+    g = torch.Generator().manual_seed(1)
+    clean = 1.0 + torch.rand(1, 1, 10, 12, generator=g)
+    clean[0, 0, 0, :3] = 0.0  # pixels without a target count nowhere
+    noisy = clean.clone()
+    noisy[:, :, 5:] = 0.0
+    out = {k: clean + 0.05 * torch.randn(clean.shape, generator=g)
+           for k in ("depth", "depth_init")}
+    out.update({k: torch.full(clean.shape, 0.03) for k in ("std", "std_init")})
+    has = clean > 0
+    hole = has & (noisy <= 0)
+
+    def l1(d, m):  # brute force: mean absolute error in cm over the pixels of m
+        return 100 * float(sum(abs(float(d[i]) - float(clean[i])) for i in zip(*m.nonzero(
+            as_tuple=True)))) / int(m.sum())
+
+    extra = sum(w * (l1(out[k], has) + 3.0 * l1(out[k], hole))
+                for k, w in (("depth", 1.0), ("depth_init", 0.5)))
+    got = float(completion_loss(out, noisy, clean, 3.0, 0.7)) - float(
+        completion_loss(out, noisy, clean, 3.0))
+    assert got == pytest.approx(0.7 * extra, rel=1e-4)
+    loss = completion_loss(out | {"depth": out["depth"].requires_grad_()}, noisy, clean, 0, 1.0)
+    loss.backward()  # the term trains D where the NLL's pull fades
+    assert (out["depth"].grad[has] != 0).all() and (out["depth"].grad[~has] == 0).all()

@@ -9,7 +9,9 @@ from neslam.nets.depth_completion import (
     DepthCompletionNet,
     DepthNetConfig,
     gaussian_nll,
+    inpaint_fill,
     masked_pyramid_fill,
+    nearest_fill,
 )
 
 
@@ -72,6 +74,45 @@ def test_pyramid_fill_keeps_valid_and_fills_holes():
     assert torch.equal(f[valid], d[valid])
     assert (f[~valid] >= 2.0 - 1e-6).all() and (f[~valid] <= 3.0 + 1e-6).all()
     assert (masked_pyramid_fill(torch.zeros(1, 1, 8, 8)) == 0).all()
+
+
+def test_nearest_fill_matches_brute_force():
+    rng = np.random.default_rng(0)
+    d = np.where(rng.random((2, 1, 13, 17)) < 0.15, 1.0 + rng.random((2, 1, 13, 17)), 0.0)
+    d[1] = 0.0  # an image with nothing to fill from stays empty
+    f = nearest_fill(torch.from_numpy(d).float()).numpy()
+    assert (f[1] == 0).all()
+    img, out = d[0, 0], f[0, 0]
+    vy, vx = np.nonzero(img > 0)
+    for y, x in zip(*np.nonzero(img <= 0)):
+        dist = np.hypot(vy - y, vx - x)
+        # the fill is the value of a valid pixel at the least distance (ties: any of them)
+        at = np.isclose(img[vy, vx], out[y, x], atol=1e-6) & np.isclose(dist, dist.min())
+        assert at.any()
+    assert np.array_equal(out[img > 0], img[img > 0].astype(np.float32))
+
+
+def test_inpaint_fill_keeps_valid_and_stays_within_the_edge():
+    d = torch.full((1, 1, 20, 30), 2.0)
+    d[..., :, 15:] = 3.0
+    d[..., 5:12, 5:25] = 0.0
+    f = inpaint_fill(d)
+    valid = d > 0
+    assert torch.allclose(f[valid], d[valid], atol=2e-4)  # 0.2 mm steps
+    assert (f[~valid] >= 2.0 - 1e-3).all() and (f[~valid] <= 3.0 + 1e-3).all()
+
+
+@pytest.mark.parametrize("base", ["pyramid", "nearest", "telea"])
+def test_untrained_heads_start_from_the_base_fill(base):
+    from neslam.nets.depth_completion import BASE_FILLS
+
+    net = DepthCompletionNet(DepthNetConfig(base_fill=base, iterations=0)).eval()
+    rgb, d = _inputs(1, 32, 48)
+    with torch.no_grad():
+        out = net(rgb, d)
+    assert torch.allclose(out["depth_init"], BASE_FILLS[base](d), atol=1e-5)
+    with pytest.raises(ConfigError, match="base_fill"):
+        DepthNetConfig(base_fill="bilinear")
 
 
 def test_non_finite_input_and_bad_shapes():

@@ -30,6 +30,24 @@ def test_shipped_configs_load(name):
     assert cfg.mapping.iters == SLAMConfig().mapping.iters  # inherited, not redefined
 
 
+@pytest.mark.parametrize("kind", ["tum", "synthetic"])
+def test_system_presets_lay_over_the_kinds_preset(kind):
+    base = load_config(CONFIGS / f"{kind}.yaml")
+    nice = load_config(CONFIGS / f"{kind}.yaml", system="nice-slam")
+    paper = load_config(CONFIGS / f"{kind}.yaml", system="neslam")
+    assert (nice.tracking.selector, nice.prior.kind) == ("random", "sensor")
+    assert (paper.tracking.selector, paper.prior.kind) == ("keypoints", "learned")
+    # everything the system preset does not name stays the kind's
+    assert paper.tracking.lr == base.tracking.lr and paper.mapping.window == base.mapping.window
+    assert paper.prior.fill_holes == base.prior.fill_holes
+    # --set items come last
+    over = load_config(CONFIGS / f"{kind}.yaml", ["prior.kind=sensor"], system="neslam")
+    assert (over.tracking.selector, over.prior.kind) == ("keypoints", "sensor")
+    with pytest.raises(ConfigError) as e:
+        load_config(CONFIGS / f"{kind}.yaml", system="orb-slam3")
+    assert e.value.field == "system"
+
+
 def test_yaml_inherit_and_overrides(tmp_path):
     base = tmp_path / "base.yaml"
     base.write_text("mapping:\n  iters: 7\n  n_pixels: 99\nseed: 3\n")
@@ -114,7 +132,8 @@ def test_every_knob_has_help_and_a_checked_range_or_kind():
         # every number has a range, every string but free paths / device a choice
         if numeric:
             assert meta["lo"] is not None and meta["hi"] is not None, name
-        elif isinstance(value, str) and name not in ("device", "decoder_weights", "prior.weights"):
+        elif isinstance(value, str) and name not in ("device", "decoder_weights", "prior.weights",
+                                                         "resolution"):  # checked in validate
             assert meta["choices"], name
 
 
@@ -199,3 +218,15 @@ def test_a_saved_config_of_an_older_run_gets_its_kinds_values():
     # a new config with those zeros is refused, naming the field
     with pytest.raises(ConfigError, match="tracking.lr"):
         SLAMConfig.from_dict(old)
+
+
+def test_resolution_knob_parses_and_names_its_field():
+    from neslam.slam.config import size
+
+    assert load_config(CONFIGS / "tum.yaml").resolution == "320x240"
+    assert load_config(CONFIGS / "synthetic.yaml").resolution == ""
+    assert size("320x240") == (320, 240) and size("") is None
+    for bad in ("320", "0x240", "axb"):
+        with pytest.raises(ConfigError) as e:
+            load_config(CONFIGS / "tum.yaml", [f"resolution={bad}"])
+        assert e.value.field == "resolution"

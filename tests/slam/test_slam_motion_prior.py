@@ -125,3 +125,21 @@ def test_a_predicted_start_takes_motions_too_large_for_one_odometry_step():
     assert pose_distance(T_cur, T_prev)[1] > 6.0
     assert res[True][0] and res[True][1] < 1.0
     assert not res[False][0] or res[False][1] > 2 * res[True][1]
+
+
+def test_odometry_reads_the_depth_prior_when_asked(tum_pair):
+    from types import SimpleNamespace
+
+    from neslam.slam.frontend import TrackingFrontEnd
+
+    prev, cur, *_ = tum_pair
+    D = torch.from_numpy(cur.depth.copy()) * 0.5 + 0.25  # stands for the net's D
+    kf = SimpleNamespace(depth=D)
+    for kind, want in (("sensor", cur.depth), ("prior", D.numpy())):
+        cfg = SLAMConfig()
+        cfg.tracking.odometry_depth = kind
+        front = TrackingFrontEnd.from_config(cfg, "cpu", pixel_selector=None)
+        got = front.odometry_frame(cur, kf)
+        assert np.array_equal(got.depth, want)
+        assert got.index == cur.index and np.array_equal(got.color, cur.color)
+    assert cur.depth.max() > 0 and not np.array_equal(cur.depth, D.numpy())  # not edited

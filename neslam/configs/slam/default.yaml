@@ -6,6 +6,7 @@ seed: 0
 device: cpu
 mode: parallel
 mapping_only: false
+resolution: ''
 threads: 1
 field:
   voxel_coarse: 2.0
@@ -83,6 +84,7 @@ tracking:
   lr_trans_ratio: 1.0
   motion_prior: velocity
   odometry_points: 1.0
+  odometry_depth: prior
   average_iters: 0
   keypoint_solver: adam
   gn_iters: 3

@@ -1,7 +1,8 @@
-# TUM RGB-D (Kinect v1, real, 640x480 -> run at 320x240 with --resolution 320x240).
+# TUM RGB-D (Kinect v1, real, 640x480; run at 320x240 unless --resolution says otherwise).
 # What each value scored is in docs/measurements.md ("Preset tum").
 inherit: default.yaml
 dataset: tum
+resolution: 320x240  # sized for a 2-core CPU; the README's TUM figures are at this size
 render:
   far: 5.0
 tracking:
@@ -12,3 +13,5 @@ tracking:
   color_weight: 0.0  # auto-exposed colour, taken a few ms before its depth frame
 mapping:
   window: 10  # large real scenes: ten active frames (Sec. IV-A)
+prior:
+  fill_holes: false  # the learned prior (--system neslam) denoises; Kinect holes stay holes
