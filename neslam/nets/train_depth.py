@@ -262,14 +262,13 @@ def train(args) -> dict:
             m.update({f"real_{k}": v for k, v in evaluate(net, real_val_samples).items()})
         return m
 
-    base_fill = getattr(args, "base_fill", None)
     if args.init:
         net = DepthCompletionNet.from_pretrained(args.init).train()
-        if base_fill:  # the weights carry over; the head learns to correct the new fill
-            net.cfg.base_fill = base_fill
+        if args.base_fill:  # the weights carry over; the head learns to correct the new fill
+            net.cfg.base_fill = args.base_fill
     else:
         net = DepthCompletionNet(DepthNetConfig(width=args.width, iterations=args.iterations,
-                                                base_fill=base_fill or "pyramid"))
+                                                base_fill=args.base_fill or "pyramid"))
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-4)
     budget = args.time_limit * 60.0
     t1 = time.perf_counter()
@@ -291,10 +290,10 @@ def train(args) -> dict:
                 i = int(rng.integers(0, len(train_bank)))
                 samples.append(make_sample(train_bank.color[i], train_bank.depth[i], rng, crop))
         rgb, noisy, clean = batch_tensors(samples)
-        train_mode(net, getattr(args, "freeze_bn", False))
+        train_mode(net, args.freeze_bn)
         out = net(rgb, noisy)
         loss = completion_loss(out, noisy, clean, args.missing_weight,
-                               getattr(args, "l1_weight", 0.0))
+                               args.l1_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)

@@ -12,7 +12,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     what = s.add_mutually_exclusive_group()
     what.add_argument("--preset", help="a shipped preset: tum, replica, scannet, synthetic")
     what.add_argument("--config", help="a YAML config file")
-    s.add_argument("--system", help="a system preset laid over it: neslam, nice-slam")
+    from neslam.slam.config import SYSTEMS
+
+    s.add_argument("--system", choices=SYSTEMS, help="a system preset laid over it")
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--markdown", action="store_true", help="a Markdown table (the README's)")
 

@@ -99,8 +99,9 @@ class TrackingFrontEnd:
 
     def odometry_frame(self, frame, kf):
         """The frame the odometry prior reads: ``frame`` itself, or with
-        ``tracking.odometry_depth: prior`` a copy holding the depth prior's D (``kf.depth``)."""
-        if self.cfg.odometry_depth != "prior":
+        ``tracking.odometry_depth: prior`` a copy holding the depth prior's D (``kf.depth``).
+        Without an odometry prior nothing reads it: ``frame``."""
+        if self.odometry is None or self.cfg.odometry_depth != "prior":
             return frame
         return dataclasses.replace(frame, depth=kf.depth.detach().float().cpu().numpy())
 

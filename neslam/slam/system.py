@@ -643,13 +643,13 @@ class NeSLAM:
         st.prior_fallbacks += getattr(self.depth_prior, "fallbacks", 0) - n_fallbacks
         front = self.front
         det = front.detect(kf)
+        odo_frame = front.odometry_frame(frame, kf)  # what the odometry reads, once a frame
         if not st.poses and self.field is None:
             self.field = self._make_field(frame_points(kf, 4096, self._gen_kf), kf.pose)
             self.mapper = Mapper.from_config(self.field, cfg, cfg.seed)
             self._track_field = self.field
         elif st.poses and not cfg.mapping_only:
-            guess, odometry_ok = front.guess(front.odometry_frame(frame, kf), st.poses,
-                                             st.stamps)
+            guess, odometry_ok = front.guess(odo_frame, st.poses, st.stamps)
             if st.mapped == 0:
                 pose = guess  # nothing mapped yet: nothing to track against
             else:
@@ -658,7 +658,7 @@ class NeSLAM:
                 if not res.ok:
                     st.failures.append((frame.index, res.reason))
             kf.pose = pose.to(self.device).float()
-        front.remember(front.odometry_frame(frame, kf), det, kf.pose, pose)
+        front.remember(odo_frame, det, kf.pose, pose)
         self._record(i, kf, pose)
         n_kf = len(st.keyframes)
         self._schedule(kf, jobs)

@@ -137,6 +137,7 @@ def test_odometry_reads_the_depth_prior_when_asked(tum_pair):
     kf = SimpleNamespace(depth=D)
     for kind, want in (("sensor", cur.depth), ("prior", D.numpy())):
         cfg = SLAMConfig()
+        cfg.tracking.motion_prior = "odometry"  # without an odometry prior nothing reads it
         cfg.tracking.odometry_depth = kind
         front = TrackingFrontEnd.from_config(cfg, "cpu", pixel_selector=None)
         got = front.odometry_frame(cur, kf)
